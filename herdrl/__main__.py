@@ -1,0 +1,5 @@
+import sys
+
+from herdrl.cli import main
+
+sys.exit(main())

@@ -1,0 +1,124 @@
+"""Command line: `python -m herdrl {cases,evaluate} ...`.
+
+Bad input (scenario strings, case ranges, impossible placements) ends with one line
+`herdrl: error: ...` on stderr and exit status 2.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import replace
+
+from herdrl.config import HUMANS_AFTER_GOAL_CHOICES, EnvConfig, Scenario
+from herdrl.scenarios import PHASES, case_seed, generate_case
+
+POLICIES = ("orca",)
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line instead of usage + message
+        self.exit(2, f"herdrl: error: {message}\n")
+
+
+def _positive(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def _non_negative(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
+def _scenario(text: str) -> Scenario:
+    try:
+        return Scenario.parse(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="python -m herdrl", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    cases = sub.add_parser("cases", help="print the start and goal of benchmark cases as JSON")
+    cases.add_argument("--scenario", type=_scenario, required=True, help="e.g. 5H, 5H2O")
+    cases.add_argument("--phase", choices=PHASES, default="test")
+    cases.add_argument("--first", type=_non_negative, default=0)
+    cases.add_argument("--count", type=_positive, default=1)
+
+    ev = sub.add_parser("evaluate", help="run a policy on the test cases and write results")
+    ev.add_argument("--policy", choices=POLICIES, required=True)
+    ev.add_argument("--scenario", type=_scenario, required=True, help="e.g. 5H, 5H2O")
+    ev.add_argument("--cases", type=_positive, default=1000, help="number of cases")
+    ev.add_argument("--first", type=_non_negative, default=0, help="first case id")
+    ev.add_argument("--phase", choices=("test", "val"), default="test")
+    ev.add_argument("--backend", choices=("numba", "rvo2"), default="numba",
+                    help="ORCA implementation for humans and other robots")
+    ev.add_argument("--humans-after-goal", choices=HUMANS_AFTER_GOAL_CHOICES,
+                    default=EnvConfig.humans_after_goal)
+    ev.add_argument("--num-envs", type=_positive, default=64)
+    ev.add_argument("--safety-space", type=float, default=0.2,
+                    help="orca policy: extra clearance the robot keeps (m)")
+    ev.add_argument("--out", help="per-case CSV (a .json with config and summary is written "
+                                  "beside it)")
+    ev.add_argument("--no-progress", action="store_true")
+    return parser
+
+
+def _check_range(phase: str, first: int, count: int) -> None:
+    case_seed(phase, first)
+    case_seed(phase, first + count - 1)
+
+
+def cmd_cases(args) -> int:
+    _check_range(args.phase, args.first, args.count)
+    out = []
+    for c in range(args.first, args.first + args.count):
+        layout, _ = generate_case(args.scenario, case_seed(args.phase, c))
+        out.append({"case": c, "phase": args.phase, **layout.to_json()})
+    json.dump({"scenario": str(args.scenario), "cases": out}, sys.stdout, indent=1)
+    sys.stdout.write("\n")
+    return 0
+
+
+def cmd_evaluate(args) -> int:
+    from herdrl.evaluate import format_summary, run_episodes, summarize, write_results
+    from herdrl.orca_robot import OrcaRobotPolicy
+
+    _check_range(args.phase, args.first, args.cases)
+    cfg = replace(EnvConfig(), humans_after_goal=args.humans_after_goal)
+    generate_case(args.scenario, case_seed(args.phase, args.first), cfg)  # fail fast on placement
+    policy = OrcaRobotPolicy(cfg, safety_space=args.safety_space, backend=args.backend)
+    case_ids = range(args.first, args.first + args.cases)
+    records = run_episodes(policy, args.scenario, case_ids, phase=args.phase,
+                           num_envs=args.num_envs, config=cfg, orca_backend=args.backend,
+                           progress=not args.no_progress)
+    if args.out:
+        meta = {"policy": policy.name, "scenario": str(args.scenario), "phase": args.phase,
+                "first_case": args.first, "cases": args.cases, "backend": args.backend,
+                "humans_after_goal": args.humans_after_goal,
+                "safety_space": args.safety_space, "config_obj": cfg}
+        summary = write_results(records, args.out, meta)
+    else:
+        summary = summarize(records, cfg)
+    print(f"policy {policy.name}, scenario {args.scenario}, {args.phase} cases "
+          f"{args.first}..{args.first + args.cases - 1}, backend {args.backend}, "
+          f"humans after goal: {args.humans_after_goal}")
+    print(format_summary(summary))
+    return 0
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    handler = {"cases": cmd_cases, "evaluate": cmd_evaluate}[args.command]
+    try:
+        return handler(args)
+    except ValueError as exc:
+        sys.stderr.write(f"herdrl: error: {exc}\n")
+        return 2
