@@ -167,3 +167,16 @@ def test_bad_actions_raise():
         env.step(np.array([[0.0, np.nan], [0.0, 0.0]]))
     with pytest.raises(ValueError, match="num_envs"):
         VecCrowdEnv(0, "5H")
+
+
+def test_numba_and_rvo2_backends_give_the_same_episodes():
+    from herdrl.evaluate import run_episodes
+    from herdrl.orca_robot import OrcaRobotPolicy
+
+    runs = {b: run_episodes(OrcaRobotPolicy(backend=b), "5H2O", range(60), orca_backend=b,
+                            num_envs=20, progress=False) for b in ("numba", "rvo2")}
+    for a, b in zip(runs["numba"], runs["rvo2"]):
+        assert (a.case, a.status, a.steps) == (b.case, b.status, b.steps)
+        assert a.total_reward == pytest.approx(b.total_reward, abs=1e-9)
+    statuses = {r.status for r in runs["numba"]}
+    assert "success" in statuses and "collision" in statuses  # both outcomes exercised
