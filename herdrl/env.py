@@ -29,6 +29,21 @@ from herdrl.reward import Status, StepOutcome, evaluate_step
 from herdrl.scenarios import case_seed, generate_case, regenerate_goal, uses_square_rule
 
 
+def orca_params(cfg: EnvConfig) -> orca.OrcaParams:
+    """The ORCA parameters of every agent (spec §2)."""
+    return orca.OrcaParams(time_step=cfg.dt, neighbor_dist=cfg.orca_neighbor_dist,
+                           max_neighbors=cfg.orca_max_neighbors,
+                           time_horizon=cfg.orca_time_horizon)
+
+
+def preferred_velocity(to_goal: np.ndarray) -> np.ndarray:
+    """CrowdNav's ORCA preferred velocity: the vector to the goal (..., 2), scaled to unit
+    length when longer than 1 m (not scaled by v_pref; RVO2 then clips to the max speed)."""
+    dist = np.sqrt(to_goal[..., 0] ** 2 + to_goal[..., 1] ** 2)[..., None]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(dist > 1.0, to_goal / dist, to_goal)
+
+
 @dataclass(frozen=True)
 class JointState:
     """What a policy observes (full observability, spec §1.3). Copies, never views.
@@ -188,19 +203,13 @@ class VecCrowdEnv:
         """(E, M, 2) ORCA velocities the humans and other robots take in the next step."""
         if self._agent_action_cache is None:
             cfg = self.config
-            to_goal = self.goal - self.pos
-            dist = np.sqrt(to_goal[..., 0] ** 2 + to_goal[..., 1] ** 2)[..., None]
-            with np.errstate(invalid="ignore", divide="ignore"):
-                pref = np.where(dist > 1.0, to_goal / dist, to_goal)
+            pref = preferred_velocity(self.goal - self.pos)
             pref[:, 0] = 0.0  # the robot's own ORCA answer is not used
-            params = orca.OrcaParams(time_step=cfg.dt, neighbor_dist=cfg.orca_neighbor_dist,
-                                     max_neighbors=cfg.orca_max_neighbors,
-                                     time_horizon=cfg.orca_time_horizon)
             radii = np.broadcast_to(self.radius + cfg.orca_radius_margin, self.pos.shape[:2])
             speeds = np.broadcast_to(self.v_pref, self.pos.shape[:2])
             visible = np.broadcast_to(self.visible, (self.num_envs,) + self.visible.shape)
             new_vel = orca.compute_velocities(self.pos, self.vel, radii, speeds, pref,
-                                              visible=visible, params=params,
+                                              visible=visible, params=orca_params(cfg),
                                               backend=self.orca_backend)
             self._agent_action_cache = new_vel[:, 1:]
         return self._agent_action_cache

@@ -9,7 +9,7 @@ import numpy as np
 
 from herdrl import orca
 from herdrl.config import EnvConfig
-from herdrl.env import JointState, Lookahead
+from herdrl.env import JointState, Lookahead, orca_params, preferred_velocity
 
 
 class OrcaRobotPolicy:
@@ -38,18 +38,12 @@ class OrcaRobotPolicy:
         radii = np.concatenate([[state.robot_radius + margin],
                                 state.agent_radius + margin + self.safety_space])
         speeds = np.full(num_agents, state.robot_v_pref)
-        to_goal = state.robot_goal - state.robot_pos
-        dist = np.linalg.norm(to_goal, axis=-1, keepdims=True)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            pref_robot = np.where(dist > 1.0, to_goal / dist, to_goal)
         pref = np.zeros_like(pos)
-        pref[:, 0] = pref_robot
+        pref[:, 0] = preferred_velocity(state.robot_goal - state.robot_pos)
         visible = np.zeros((num_env, num_agents, num_agents), dtype=bool)
         visible[:, 0, 1:] = True  # only the robot's own answer is used
-        params = orca.OrcaParams(time_step=cfg.dt, neighbor_dist=cfg.orca_neighbor_dist,
-                                 max_neighbors=cfg.orca_max_neighbors,
-                                 time_horizon=cfg.orca_time_horizon)
         new_vel = orca.compute_velocities(pos, vel, np.broadcast_to(radii, (num_env, num_agents)),
                                           np.broadcast_to(speeds, (num_env, num_agents)), pref,
-                                          visible=visible, params=params, backend=self.backend)
+                                          visible=visible, params=orca_params(cfg),
+                                          backend=self.backend)
         return new_vel[:, 0]
