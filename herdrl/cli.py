@@ -13,6 +13,8 @@ from dataclasses import replace
 from herdrl.config import HUMANS_AFTER_GOAL_CHOICES, EnvConfig, Scenario
 from herdrl.scenarios import PHASES, case_seed, generate_case
 
+PROFILES = ("authors", "paper")
+
 POLICIES = ("orca",)
 
 
@@ -52,9 +54,18 @@ def build_parser() -> argparse.ArgumentParser:
     cases.add_argument("--first", type=_non_negative, default=0)
     cases.add_argument("--count", type=_positive, default=1)
 
+    imp = sub.add_parser("import-authors", help="convert the authors' released checkpoints")
+    imp.add_argument("src", help="../shared/authors_release or a clone of the authors' repository")
+    imp.add_argument("--out", default="data/checkpoints/authors")
+
     ev = sub.add_parser("evaluate", help="run a policy on the test cases and write results")
-    ev.add_argument("--policy", choices=POLICIES, required=True)
-    ev.add_argument("--scenario", type=_scenario, required=True, help="e.g. 5H, 5H2O")
+    who = ev.add_mutually_exclusive_group(required=True)
+    who.add_argument("--policy", choices=POLICIES, help="a policy without weights")
+    who.add_argument("--checkpoint", help="a herdrl checkpoint (.pt), e.g. from import-authors")
+    ev.add_argument("--profile", choices=PROFILES, default=None,
+                    help="observation profile (default: the checkpoint's)")
+    ev.add_argument("--scenario", type=_scenario, default=None,
+                    help="e.g. 5H, 5H2O (default: the checkpoint's)")
     ev.add_argument("--cases", type=_positive, default=1000, help="number of cases")
     ev.add_argument("--first", type=_non_negative, default=0, help="first case id")
     ev.add_argument("--phase", choices=("test", "val"), default="test")
@@ -87,14 +98,48 @@ def cmd_cases(args) -> int:
     return 0
 
 
+def _make_policy(args, cfg):
+    """The policy to evaluate and the facts about it that go into the result file."""
+    if args.policy == "orca":
+        from herdrl.orca_robot import OrcaRobotPolicy
+
+        if args.scenario is None:
+            raise ValueError("--policy orca needs --scenario")
+        return (OrcaRobotPolicy(cfg, safety_space=args.safety_space, backend=args.backend),
+                {"safety_space": args.safety_space})
+    from herdrl.agent import policy_from_checkpoint
+
+    policy, meta = policy_from_checkpoint(args.checkpoint, args.profile)
+    trained = Scenario(meta["humans"], meta["other_robots"])
+    args.scenario = args.scenario or trained
+    if meta["method"] in ("her-drl", "her-drl-nocate", "hor-drl", "hor-drl-nocate") and \
+            meta["variant"] == "multi" and args.scenario != trained:
+        raise ValueError(f"{meta['method']} splits its input rows by position into "
+                         f"{trained.humans} humans and {trained.other_robots} other robots; "
+                         f"it cannot run scenario '{args.scenario}'")
+    if (meta["variant"] == "multi") != args.scenario.multi_robot:
+        raise ValueError(f"checkpoint {args.checkpoint} is a {meta['variant']}-robot model; "
+                         f"scenario '{args.scenario}' is not")
+    return policy, {"checkpoint": str(args.checkpoint), "method": meta["method"],
+                    "variant": meta["variant"], "profile": policy.spec.profile,
+                    "checkpoint_source": meta.get("source")}
+
+
+def cmd_import_authors(args) -> int:
+    from herdrl.authors import import_authors
+
+    for path in import_authors(args.src, args.out):
+        print(path)
+    return 0
+
+
 def cmd_evaluate(args) -> int:
     from herdrl.evaluate import format_summary, run_episodes, summarize, write_results
-    from herdrl.orca_robot import OrcaRobotPolicy
 
     _check_range(args.phase, args.first, args.cases)
     cfg = replace(EnvConfig(), humans_after_goal=args.humans_after_goal)
+    policy, extra = _make_policy(args, cfg)
     generate_case(args.scenario, case_seed(args.phase, args.first), cfg)  # fail fast on placement
-    policy = OrcaRobotPolicy(cfg, safety_space=args.safety_space, backend=args.backend)
     case_ids = range(args.first, args.first + args.cases)
     records = run_episodes(policy, args.scenario, case_ids, phase=args.phase,
                            num_envs=args.num_envs, config=cfg, orca_backend=args.backend,
@@ -103,7 +148,7 @@ def cmd_evaluate(args) -> int:
         meta = {"policy": policy.name, "scenario": str(args.scenario), "phase": args.phase,
                 "first_case": args.first, "cases": args.cases, "backend": args.backend,
                 "humans_after_goal": args.humans_after_goal,
-                "safety_space": args.safety_space, "config_obj": cfg}
+                "config_obj": cfg, **extra}
         summary = write_results(records, args.out, meta)
     else:
         summary = summarize(records, cfg)
@@ -116,7 +161,8 @@ def cmd_evaluate(args) -> int:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    handler = {"cases": cmd_cases, "evaluate": cmd_evaluate}[args.command]
+    handler = {"cases": cmd_cases, "evaluate": cmd_evaluate,
+               "import-authors": cmd_import_authors}[args.command]
     try:
         return handler(args)
     except ValueError as exc:
