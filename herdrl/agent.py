@@ -106,9 +106,11 @@ def policy_from_checkpoint(path, profile: str | None = None) -> tuple[ValuePolic
     from herdrl.checkpoints import load_checkpoint
 
     model, meta = load_checkpoint(path)
-    model.eval()
     spec = ObservationSpec(profile or meta.get("profile", "paper"),
                            multi=(meta["variant"] == "multi"),
                            category=not meta["method"].endswith("-nocate"))
+    # The authors never call eval(): their ST2 keeps dropout on at test time (spec §5.7). No other
+    # model has dropout or batch norm, so the mode matters for ST2 only.
+    model.train(meta["method"] == "st2" and spec.profile == "authors")
     cls = FrameStackValuePolicy if meta["method"] == "st2" else ValuePolicy
     return cls(model, spec, name=meta["method"]), meta
