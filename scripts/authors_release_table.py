@@ -46,29 +46,35 @@ def main() -> None:
     parser.add_argument("--cases", type=int, default=1000)
     parser.add_argument("--num-envs", type=int, default=100)
     parser.add_argument("--out", default=str(ROOT / "data" / "results" / "authors_release.csv"))
+    parser.add_argument("--st2-cases", type=int, default=200,
+                        help="ST2 acts ~100x slower (466k parameters, dropout on): fewer cases")
     parser.add_argument("--skip-rvo2", action="store_true")
     args = parser.parse_args()
     torch.set_num_threads(1)
     src, out = Path(args.src), Path(args.out)
     per_case = out.with_suffix("")
     rows = []
-    for (variant, folder), method in AUTHORS_MODELS.items():
+    # ST2 last: it is by far the slowest to act
+    order = sorted(AUTHORS_MODELS.items(), key=lambda kv: kv[1] == "st2")
+    for (variant, folder), method in order:
         scenario = "5H2O" if variant == "multi" else "5H"
+        cases = args.st2_cases if method == "st2" else args.cases
         runs = {}
         for mode, backend in (("new-goal", "numba"), ("stop", "numba"), ("stop", "rvo2")):
-            if backend == "rvo2" and args.skip_rvo2:
+            if backend == "rvo2" and (args.skip_rvo2 or method == "st2"):
                 continue
             torch.manual_seed(0)
             policy, _ = make_policy(src, variant, folder)
             cfg = replace(EnvConfig(), humans_after_goal=mode)
             start = time.perf_counter()
-            records = run_episodes(policy, scenario, range(args.cases), config=cfg,
-                                   orca_backend=backend, num_envs=args.num_envs)
+            records = run_episodes(policy, scenario, range(cases), config=cfg,
+                                   orca_backend=backend, num_envs=args.num_envs,
+                                   progress=False)
             seconds = time.perf_counter() - start
             runs[mode, backend] = records
             name = f"{variant}_{folder}_{mode}_{backend}.csv"
             meta = {"checkpoint": f"{variant}/{folder}", "method": method, "profile": "authors",
-                    "scenario": scenario, "cases": args.cases, "backend": backend,
+                    "scenario": scenario, "cases": cases, "backend": backend,
                     "humans_after_goal": mode, "config_obj": cfg, "wall_time_s": seconds}
             summary = write_results(records, per_case / name, meta)
             if backend == "numba":
@@ -84,19 +90,23 @@ def main() -> None:
             for row in rows:
                 if row["checkpoint"] == f"{variant}/{folder}":
                     row["numba_rvo2_same_status_time"] = same / len(pairs)
+        write_table(rows, out, args.cases)  # after every checkpoint: partial runs keep results
+    print(f"wrote {out}")
+
+
+def write_table(rows: list[dict], out: Path, cases: int) -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     fields = list(rows[0].keys()) + ["numba_rvo2_same_status_time"]
     fields = list(dict.fromkeys(fields))
     with out.open("w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=fields)
+        writer = csv.DictWriter(fh, fieldnames=fields, restval="")
         writer.writeheader()
         writer.writerows(rows)
     out.with_suffix(".json").write_text(json.dumps({
         "what": "authors' released checkpoints in herdrl's simulator, test cases 0..N-1",
-        "profile": "authors", "cases": args.cases, "config": asdict(EnvConfig()),
+        "profile": "authors", "cases": cases, "config": asdict(EnvConfig()),
         "git": git_revision(), "versions": package_versions(), "torch": torch.__version__,
     }, indent=2) + "\n")
-    print(f"wrote {out}")
 
 
 if __name__ == "__main__":

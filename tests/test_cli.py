@@ -3,6 +3,7 @@ import csv
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -65,3 +66,29 @@ def test_evaluate_orca_writes_results(tmp_path):
     assert meta["git"] and meta["summary"]["episodes"] == 12
     assert meta["summary"]["success_rate"] == pytest.approx(
         sum(r["status"] == "success" for r in rows) / 12)
+
+
+def test_import_authors_then_evaluate_checkpoint(shared_dir, tmp_path):
+    ref = json.loads((Path(__file__).parent / "data" / "authors_reference.json").read_text())
+    code, stdout, stderr = run_cli("import-authors", str(shared_dir / "authors_release"),
+                                   "--out", str(tmp_path / "ck"))
+    assert code == 0, stderr
+    written = sorted(p.relative_to(tmp_path / "ck").as_posix() for p in
+                     (tmp_path / "ck").rglob("*.pt"))
+    assert len(written) == 14 and "multi/HeR_DRL.pt" in written
+    out = tmp_path / "her.csv"
+    code, stdout, stderr = run_cli("evaluate", "--checkpoint", str(tmp_path / "ck/multi/HeR_DRL.pt"),
+                                   "--cases", "5", "--humans-after-goal", "stop", "--backend",
+                                   "rvo2", "--profile", "authors", "--out", str(out))
+    assert code == 0, stderr
+    rows = list(csv.DictReader(out.open()))
+    for row, want in zip(rows, ref["released_stop_humans"]["multi/HeR_DRL"]["cases"]):
+        assert row["status"] == want["status"] and float(row["nav_time"]) == want["time"]
+        assert float(row["total_reward"]) == pytest.approx(want["total_reward"], abs=1e-4)
+    meta = json.loads(out.with_suffix(".json").read_text())
+    assert meta["method"] == "her-drl" and meta["profile"] == "authors"
+    assert meta["scenario"] == "5H2O"
+    # a positional multi-robot model cannot run another agent count
+    code, _, stderr = run_cli("evaluate", "--checkpoint", str(tmp_path / "ck/multi/HeR_DRL.pt"),
+                              "--scenario", "6H2O", "--cases", "2")
+    assert code == 2 and "cannot run scenario '6H2O'" in stderr
