@@ -161,6 +161,9 @@ def cmd_evaluate(args) -> int:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    from herdrl.evaluate import git_revision
+
+    git_revision()  # snapshot the code version before any long run
     handler = {"cases": cmd_cases, "evaluate": cmd_evaluate,
                "import-authors": cmd_import_authors}[args.command]
     try:

@@ -214,15 +214,26 @@ class VecCrowdEnv:
             self._agent_action_cache = new_vel[:, 1:]
         return self._agent_action_cache
 
-    def _robot_candidates(self, speed: np.ndarray, rotation: np.ndarray):
-        """Unicycle candidates (A,) -> velocity used for collisions (E, A, 2), end position
-        (E, A, 2) and unwrapped heading theta + r (E, A), in the authors' float order."""
+    def _robot_candidates(self, speed: np.ndarray, rotation: np.ndarray, per_env: bool):
+        """Velocity used for collisions, end position and heading (unicycle: unwrapped
+        theta + r; holonomic: the velocity's direction), in the authors' float order.
+        per_env=False: candidates (A,) shared by all envs -> (E, A, 2) / (E, A);
+        per_env=True: one action per env (E,) -> (E, 2) / (E,)."""
         dt = self.config.dt
-        heading = self.theta[:, None] + rotation[None, :]
-        cos, sin = np.cos(heading), np.sin(heading)
-        vel = np.stack([speed * cos, speed * sin], axis=-1)
-        end = np.stack([self.pos[:, 0, None, 0] + cos * speed * dt,
-                        self.pos[:, 0, None, 1] + sin * speed * dt], axis=-1)
+        theta = self.theta if per_env else self.theta[:, None]
+        px, py = (self.pos[:, 0, 0], self.pos[:, 0, 1]) if per_env else \
+            (self.pos[:, 0, None, 0], self.pos[:, 0, None, 1])
+        if self.action_set.holonomic:
+            heading = np.broadcast_to(rotation, np.broadcast_shapes(theta.shape, rotation.shape))
+            cos, sin = np.cos(heading), np.sin(heading)
+            vel = np.stack([speed * cos, speed * sin], axis=-1)
+            end = np.stack([px + vel[..., 0] * dt, py + vel[..., 1] * dt], axis=-1)
+            heading = np.where(speed > 0, heading, theta)
+        else:
+            heading = theta + rotation
+            cos, sin = np.cos(heading), np.sin(heading)
+            vel = np.stack([speed * cos, speed * sin], axis=-1)
+            end = np.stack([px + cos * speed * dt, py + sin * speed * dt], axis=-1)
         return vel, end, heading
 
     def _outcome(self, robot_vel: np.ndarray, end: np.ndarray) -> StepOutcome:
@@ -233,7 +244,7 @@ class VecCrowdEnv:
     def lookahead(self) -> Lookahead:
         """Outcome and next robot state of every action of `action_set` in every environment."""
         acts = self.action_set
-        vel, end, heading = self._robot_candidates(acts.speed, acts.rotation)
+        vel, end, heading = self._robot_candidates(acts.speed, acts.rotation, per_env=False)
         agent_vel = self.agent_actions()
         return Lookahead(outcome=self._outcome(vel, end), robot_pos=end, robot_vel=vel,
                          robot_theta=heading,
@@ -250,13 +261,13 @@ class VecCrowdEnv:
                 raise ValueError(f"action ids must have shape ({E},), got {actions.shape}")
             ids = self.action_set.check_ids(actions)
             speed, rotation = self.action_set.speed[ids], self.action_set.rotation[ids]
-            heading = self.theta + rotation
-            cos, sin = np.cos(heading), np.sin(heading)
-            robot_vel = np.stack([speed * cos, speed * sin], axis=-1)
-            end = np.stack([self.pos[:, 0, 0] + cos * speed * dt,
-                            self.pos[:, 0, 1] + sin * speed * dt], axis=-1)
-            new_theta = np.mod(heading, 2 * np.pi)
-            new_vel = np.stack([speed * np.cos(new_theta), speed * np.sin(new_theta)], axis=-1)
+            robot_vel, end, heading = self._robot_candidates(speed, rotation, per_env=True)
+            if self.action_set.holonomic:
+                new_theta, new_vel = heading, robot_vel
+            else:
+                new_theta = np.mod(heading, 2 * np.pi)
+                new_vel = np.stack([speed * np.cos(new_theta), speed * np.sin(new_theta)],
+                                   axis=-1)
         elif actions.shape == (E, 2) and np.issubdtype(actions.dtype, np.floating):
             if not np.isfinite(actions).all():
                 raise ValueError("robot velocity commands must be finite")

@@ -7,6 +7,7 @@ velocities (E, 2)). Policies never call the environment.
 from __future__ import annotations
 
 import csv
+import functools
 import json
 import subprocess
 from dataclasses import asdict
@@ -72,8 +73,12 @@ def run_episodes(policy: Policy, scenario: Scenario | str, case_ids, *, phase: s
     return sorted(records, key=lambda r: order[r.case])
 
 
+@functools.lru_cache(maxsize=1)
 def git_revision() -> str:
-    """Commit hash of the herdrl checkout (+ '-dirty' with uncommitted changes), or 'unknown'."""
+    """Commit hash of the herdrl checkout (+ '-dirty' with uncommitted changes), or 'unknown'.
+
+    Read once per process (call it early: result files then name the code that was loaded,
+    even if the checkout changes while a long evaluation runs)."""
     here = Path(__file__).resolve().parent
     try:
         rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True,

@@ -39,6 +39,7 @@ class ObservationSpec:
     profile: str = "paper"
     multi: bool = True
     category: bool = True
+    holonomic: bool = False  # holonomic robot (the paper's action set): heading feature 0
 
     def __post_init__(self) -> None:
         if self.profile not in PROFILES:
@@ -108,7 +109,8 @@ def rotate(joint: torch.Tensor, spec: ObservationSpec) -> torch.Tensor:
     rot = torch.atan2(gy - py, gx - px)
     cos, sin = torch.cos(rot), torch.sin(rot)
     dg = torch.norm(torch.stack([dx, dy], dim=-1), 2, dim=-1)
-    cols = [dg, v_pref, theta - rot, r,
+    heading = torch.zeros_like(rot) if spec.holonomic else theta - rot  # as CrowdNav's rotate
+    cols = [dg, v_pref, heading, r,
             vx * cos + vy * sin, vy * cos - vx * sin,
             (px1 - px) * cos + (py1 - py) * sin, (py1 - py) * cos - (px1 - px) * sin,
             vx1 * cos + vy1 * sin, vy1 * cos - vx1 * sin,

@@ -50,6 +50,7 @@ def main() -> None:
                         help="ST2 acts ~100x slower (466k parameters, dropout on): fewer cases")
     parser.add_argument("--skip-rvo2", action="store_true")
     args = parser.parse_args()
+    git_revision()  # snapshot the code version now; every result file records it
     torch.set_num_threads(1)
     src, out = Path(args.src), Path(args.out)
     per_case = out.with_suffix("")

@@ -180,3 +180,23 @@ def test_numba_and_rvo2_backends_give_the_same_episodes():
         assert a.total_reward == pytest.approx(b.total_reward, abs=1e-9)
     statuses = {r.status for r in runs["numba"]}
     assert "success" in statuses and "collision" in statuses  # both outcomes exercised
+
+
+def test_paper_action_set_is_holonomic_and_lookahead_matches_step():
+    from herdrl.actions import paper_action_set
+
+    acts = paper_action_set()
+    assert len(acts) == 80 and acts.holonomic
+    np.testing.assert_allclose(sorted(set(np.round(acts.speed, 4))),
+                               [0.1289, 0.2862, 0.4785, 0.7132, 1.0], atol=1e-4)
+    env = VecCrowdEnv(2, "5H2O", action_set=acts)
+    env.reset([0, 1], phase="test")
+    look = env.lookahead()
+    for a in (0, 17, 79):
+        trial = copy.deepcopy(env)
+        res = trial.step(np.array([a, a]))
+        np.testing.assert_array_equal(res.reward, look.outcome.reward[:, a])
+        np.testing.assert_array_equal(trial.pos[:, 0], look.robot_pos[:, a])
+        heading = acts.rotation[a]
+        np.testing.assert_allclose(trial.vel[:, 0], acts.speed[a] * np.array(
+            [[np.cos(heading), np.sin(heading)]] * 2))
