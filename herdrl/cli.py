@@ -78,6 +78,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="orca policy: extra clearance the robot keeps (m)")
     ev.add_argument("--out", help="per-case CSV (a .json with config and summary is written "
                                   "beside it)")
+    ev.add_argument("--torch-seed", type=int, default=0,
+                    help="seeds torch (only ST2 under the authors' profile draws: its dropout)")
     ev.add_argument("--no-progress", action="store_true")
     return parser
 
@@ -107,8 +109,12 @@ def _make_policy(args, cfg):
             raise ValueError("--policy orca needs --scenario")
         return (OrcaRobotPolicy(cfg, safety_space=args.safety_space, backend=args.backend),
                 {"safety_space": args.safety_space})
+    import torch
+
     from herdrl.agent import policy_from_checkpoint
 
+    torch.set_num_threads(1)  # fastest on the 2-core project machines
+    torch.manual_seed(args.torch_seed)
     policy, meta = policy_from_checkpoint(args.checkpoint, args.profile)
     trained = Scenario(meta["humans"], meta["other_robots"])
     args.scenario = args.scenario or trained
@@ -122,7 +128,7 @@ def _make_policy(args, cfg):
                          f"scenario '{args.scenario}' is not")
     return policy, {"checkpoint": str(args.checkpoint), "method": meta["method"],
                     "variant": meta["variant"], "profile": policy.spec.profile,
-                    "checkpoint_source": meta.get("source")}
+                    "checkpoint_source": meta.get("source"), "torch_seed": args.torch_seed}
 
 
 def cmd_import_authors(args) -> int:
