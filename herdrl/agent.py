@@ -8,6 +8,8 @@ epsilon-greedy hook replaces the choice by a uniform random action with probabil
 """
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import torch
 
@@ -83,8 +85,7 @@ class FrameStackValuePolicy(ValuePolicy):
         fresh = self._fresh
         self._prev_pos[fresh], self._prev_vel[fresh] = state.agent_pos[fresh], state.agent_vel[fresh]
         self._fresh[:] = False
-        previous = JointState(**{**state.__dict__, "agent_pos": self._prev_pos,
-                                 "agent_vel": self._prev_vel})
+        previous = replace(state, agent_pos=self._prev_pos, agent_vel=self._prev_vel)
         history = torch.stack([current_rows(previous, self.spec), current_rows(state, self.spec)],
                               dim=1)  # (E, 2, M, D)
         nxt = lookahead_rows(state, look, self.spec)  # (E, A, M, D)

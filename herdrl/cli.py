@@ -154,8 +154,8 @@ def cmd_evaluate(args) -> int:
         meta = {"policy": policy.name, "scenario": str(args.scenario), "phase": args.phase,
                 "first_case": args.first, "cases": args.cases, "backend": args.backend,
                 "humans_after_goal": args.humans_after_goal,
-                "config_obj": cfg, **extra}
-        summary = write_results(records, args.out, meta)
+                **extra}
+        summary = write_results(records, args.out, meta, cfg)
     else:
         summary = summarize(records, cfg)
     print(f"policy {policy.name}, scenario {args.scenario}, {args.phase} cases "

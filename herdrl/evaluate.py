@@ -106,19 +106,20 @@ def package_versions() -> dict:
     return versions
 
 
-def write_results(records: list[EpisodeRecord], path: Path | str, metadata: dict) -> dict:
-    """Write `path` (one CSV row per case) and `path` with suffix .json (config, git hash,
-    package versions and the summary). Returns the summary."""
+def write_results(records: list[EpisodeRecord], path: Path | str, metadata: dict,
+                  config: EnvConfig | None = None) -> dict:
+    """Write `path` (one CSV row per case) and `path` with suffix .json (metadata, the full
+    config, git hash, package versions and the summary). Returns the summary."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    cfg = metadata.get("config_obj") or EnvConfig()
+    cfg = config or EnvConfig()
     summary = summarize(records, cfg)
     with path.open("w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=EpisodeRecord.columns())
         writer.writeheader()
         for rec in records:
             writer.writerow(rec.as_row())
-    meta = {k: v for k, v in metadata.items() if k != "config_obj"}
+    meta = dict(metadata)
     meta.update(config=asdict(cfg), git=git_revision(), versions=package_versions(),
                 summary=summary, results_csv=path.name)
     path.with_suffix(".json").write_text(json.dumps(meta, indent=2, default=float) + "\n")

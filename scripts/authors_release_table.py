@@ -76,8 +76,8 @@ def main() -> None:
             name = f"{variant}_{folder}_{mode}_{backend}.csv"
             meta = {"checkpoint": f"{variant}/{folder}", "method": method, "profile": "authors",
                     "scenario": scenario, "cases": cases, "backend": backend,
-                    "humans_after_goal": mode, "config_obj": cfg, "wall_time_s": seconds}
-            summary = write_results(records, per_case / name, meta)
+                    "humans_after_goal": mode, "wall_time_s": seconds}
+            summary = write_results(records, per_case / name, meta, cfg)
             if backend == "numba":
                 rows.append({"checkpoint": f"{variant}/{folder}", "method": method,
                              "scenario": scenario, "humans_after_goal": mode,
