@@ -40,9 +40,13 @@ class ValuePolicy:
     def reset(self, env_ids) -> None:
         """Stateless between episodes (frame-stacking policies override this)."""
 
+    def model_inputs(self, state: JointState, look: Lookahead) -> torch.Tensor:
+        """(E, A, ...) network input of every candidate next state: rows (E, A, M, D)."""
+        return lookahead_rows(state, look, self.spec)
+
     def values(self, state: JointState, look: Lookahead) -> torch.Tensor:
         """(E, A) action values Q = r + discount * V(s')."""
-        rows = lookahead_rows(state, look, self.spec)  # (E, A, M, D)
+        rows = self.model_inputs(state, look)
         num_env, num_act = rows.shape[:2]
         with torch.no_grad():
             v = self.model(rows.reshape(num_env * num_act, *rows.shape[2:]))
@@ -77,7 +81,8 @@ class FrameStackValuePolicy(ValuePolicy):
         if self._fresh is not None:
             self._fresh[np.atleast_1d(env_ids)] = True
 
-    def values(self, state: JointState, look: Lookahead) -> torch.Tensor:
+    def model_inputs(self, state: JointState, look: Lookahead) -> torch.Tensor:
+        """(E, A, 3, M, D): two history frames shared by all actions, then the lookahead."""
         num_env = state.agent_pos.shape[0]
         if self._fresh is None or self._fresh.shape[0] != num_env:
             self._fresh = np.ones(num_env, dtype=bool)
@@ -90,13 +95,9 @@ class FrameStackValuePolicy(ValuePolicy):
                               dim=1)  # (E, 2, M, D)
         nxt = lookahead_rows(state, look, self.spec)  # (E, A, M, D)
         num_act = nxt.shape[1]
-        frames = torch.cat([history[:, None].expand(-1, num_act, -1, -1, -1),
-                            nxt[:, :, None]], dim=2)  # (E, A, 3, M, D)
         self._prev_pos, self._prev_vel = state.agent_pos.copy(), state.agent_vel.copy()
-        with torch.no_grad():
-            v = self.model(frames.reshape(num_env * num_act, *frames.shape[2:]))
-        rewards = torch.from_numpy(look.outcome.reward.astype(np.float32))
-        return rewards + v.reshape(num_env, num_act) * self.discount
+        return torch.cat([history[:, None].expand(-1, num_act, -1, -1, -1),
+                          nxt[:, :, None]], dim=2)
 
 
 def policy_from_checkpoint(path, profile: str | None = None) -> tuple[ValuePolicy, dict]:

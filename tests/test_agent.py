@@ -1,0 +1,76 @@
+"""Action selection: Q = r + 0.9^0.25 V, first maximum, epsilon hook, ST2 frame history."""
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from herdrl.agent import FrameStackValuePolicy, ValuePolicy  # noqa: E402
+from herdrl.env import VecCrowdEnv  # noqa: E402
+from herdrl.observation import ObservationSpec, current_rows, lookahead_rows  # noqa: E402
+
+
+class Recorder(torch.nn.Module):
+    """Stub value network: V = scale * first feature (distance to goal), inputs recorded."""
+
+    def __init__(self, scale=0.0):
+        super().__init__()
+        self.scale, self.inputs = scale, []
+
+    def forward(self, x):
+        self.inputs.append(x.clone())
+        rows = x[:, -1] if x.dim() == 4 else x  # newest frame for stacked input
+        return self.scale * rows[:, 0, 0]
+
+
+def test_greedy_q_and_first_max():
+    env = VecCrowdEnv(3, "5H2O")
+    env.reset([0, 1, 2], phase="test")
+    spec = ObservationSpec("paper")
+    policy = ValuePolicy(Recorder(-1.0), spec)  # prefers getting closer to the goal
+    state, look = env.observe(), env.lookahead()
+    actions = policy.act(state, look)
+    rows = lookahead_rows(state, look, spec)
+    q = torch.from_numpy(look.outcome.reward.astype(np.float32)) - rows[:, :, 0, 0] * 0.9 ** 0.25
+    torch.testing.assert_close(policy.last_values, q)
+    np.testing.assert_array_equal(actions, q.argmax(dim=1).numpy())
+    zero = ValuePolicy(Recorder(0.0), spec)  # ties everywhere except the reward
+    look.outcome.reward[:] = 0.0
+    np.testing.assert_array_equal(zero.act(state, look), [0, 0, 0])  # first maximum wins
+
+
+def test_epsilon_explores():
+    env = VecCrowdEnv(64, "5H")
+    env.reset(range(64), phase="test")
+    policy = ValuePolicy(Recorder(-1.0), ObservationSpec("paper", multi=False), epsilon=1.0)
+    actions = policy.act(env.observe(), env.lookahead())
+    assert len(set(actions.tolist())) > 20
+
+
+def test_frame_history_of_st2_policy():
+    env = VecCrowdEnv(2, "5H2O")
+    env.reset([0, 1], phase="test")
+    spec = ObservationSpec("authors")
+    model = Recorder(0.0)
+    policy = FrameStackValuePolicy(model, spec)
+    states = []
+    for _ in range(3):
+        states.append(env.observe())
+        env.step(policy.act(states[-1], env.lookahead()))
+    frames = [x.reshape(2, 81, 3, 7, 14) for x in model.inputs]
+    first, second = frames[0], frames[1]
+    now0 = current_rows(states[0], spec)
+    torch.testing.assert_close(first[:, 0, 0], now0)  # o_{t-1} = o_t at the start
+    torch.testing.assert_close(first[:, 0, 1], now0)
+    # next decision: o_{t-1} = the agents of the previous step, with the current robot state
+    prev = current_rows(type(states[1])(**{**states[1].__dict__,
+                                           "agent_pos": states[0].agent_pos,
+                                           "agent_vel": states[0].agent_vel}), spec)
+    torch.testing.assert_close(second[:, 5, 0], prev)
+    torch.testing.assert_close(second[:, 5, 1], current_rows(states[1], spec))
+    # a reset env starts its history again
+    env.reset([7], phase="test", env_ids=[1])
+    policy.reset([1])
+    state = env.observe()
+    policy.act(state, env.lookahead())
+    last = model.inputs[-1].reshape(2, 81, 3, 7, 14)
+    torch.testing.assert_close(last[1, 0, 0], current_rows(state, spec)[1])
