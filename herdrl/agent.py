@@ -88,7 +88,8 @@ class FrameStackValuePolicy(ValuePolicy):
             self._fresh = np.ones(num_env, dtype=bool)
             self._prev_pos, self._prev_vel = state.agent_pos.copy(), state.agent_vel.copy()
         fresh = self._fresh
-        self._prev_pos[fresh], self._prev_vel[fresh] = state.agent_pos[fresh], state.agent_vel[fresh]
+        self._prev_pos[fresh] = state.agent_pos[fresh]
+        self._prev_vel[fresh] = state.agent_vel[fresh]
         self._fresh[:] = False
         previous = replace(state, agent_pos=self._prev_pos, agent_vel=self._prev_vel)
         history = torch.stack([current_rows(previous, self.spec), current_rows(state, self.spec)],

@@ -25,7 +25,8 @@ TRAIN_CASE_CAPACITY = 2**32 - 1 - TRAIN_SEED_BASE
 
 @dataclass(frozen=True)
 class RewardConfig:
-    """Reward of spec §1.4 item 7: terminal + goal_factor * progress + discomfort_factor * safety."""
+    """Reward of spec §1.4 item 7:
+    terminal + goal_factor * progress + discomfort_factor * safety."""
 
     success: float = 0.25
     collision: float = -0.25

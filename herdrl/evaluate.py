@@ -97,8 +97,9 @@ def package_versions() -> dict:
 
     versions = {"herdrl": __version__, "numpy": np.__version__, "numba": numba.__version__}
     try:
-        import pyrvo  # noqa: F401
         from importlib.metadata import version
+
+        import pyrvo  # noqa: F401
 
         versions["pyrvo"] = version("pyrvo")
     except ImportError:

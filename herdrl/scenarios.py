@@ -18,8 +18,15 @@ from typing import Literal
 
 import numpy as np
 
-from herdrl.config import (CASE_CAPACITY, TEST_SEED_BASE, TRAIN_CASE_CAPACITY, TRAIN_SEED_BASE,
-                           VAL_SEED_BASE, EnvConfig, Scenario)
+from herdrl.config import (
+    CASE_CAPACITY,
+    TEST_SEED_BASE,
+    TRAIN_CASE_CAPACITY,
+    TRAIN_SEED_BASE,
+    VAL_SEED_BASE,
+    EnvConfig,
+    Scenario,
+)
 
 Phase = Literal["train", "val", "test"]
 PHASES: tuple[str, ...] = ("train", "val", "test")
