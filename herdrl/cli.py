@@ -88,8 +88,11 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--seed", type=_non_negative, default=0)
     tr.add_argument("--episodes", type=_positive, default=None,
                     help="training episodes (default: 10000 single-robot, 15000 multi-robot)")
-    tr.add_argument("--num-envs", type=_positive, default=8)
+    tr.add_argument("--num-envs", type=_positive, default=16)
     tr.add_argument("--threads", type=_positive, default=1, help="torch threads")
+    tr.add_argument("--backward", choices=("auto", "autograd", "kernel"), default="auto",
+                    help="learning step: the hand-written backward of HeR/HoR-DRL ('kernel', "
+                         "what 'auto' picks for them) or torch autograd (herdrl/updates.py)")
     tr.add_argument("--profile", choices=PROFILES, default="paper")
     tr.add_argument("--humans-after-goal", choices=HUMANS_AFTER_GOAL_CHOICES,
                     default=EnvConfig.humans_after_goal)

@@ -23,7 +23,8 @@ Inferred choices (the authors released no trainer; spec §6 lists what is unknow
    terminal (the authors store done = False for it). Upstream VNRL does not mask; the issue asks
    for the mask; `TrainConfig.mask_terminal` switches it.
 2. Loss = mean squared error over the minibatch (nn.MSELoss), Adam(lr 1e-3), no gradient
-   clipping, no weight decay.
+   clipping, no weight decay. (How the step is computed is not a choice of the method:
+   herdrl/updates.py uses a hand-written backward for HeR/HoR-DRL, checked against autograd.)
 3. Minibatches are drawn uniformly with replacement from the buffer (the authors' DataLoader
    shuffles without replacement; with thousands of samples the two are indistinguishable). While
    the buffer holds fewer than 100 transitions, a minibatch is the whole buffer.
@@ -49,6 +50,7 @@ every `checkpoint_every` episodes).
 """
 from __future__ import annotations
 
+import gc
 import json
 import time
 from dataclasses import asdict, dataclass, field, replace
@@ -68,6 +70,7 @@ from herdrl.evaluate import git_revision, package_versions, run_episodes
 from herdrl.metrics import GAMMA, EpisodeRecorder, summarize
 from herdrl.models import FRAMES, build_model
 from herdrl.observation import ObservationSpec, current_rows
+from herdrl.updates import BACKWARDS, make_update
 
 TRAIN_CASES_PER_SEED = 1_000_000
 
@@ -80,7 +83,7 @@ class TrainConfig:
     scenario: str = "5H2O"
     seed: int = 0
     episodes: int | None = None  # None: 10,000 single-robot, 15,000 multi-robot
-    num_envs: int = 8
+    num_envs: int = 16
     profile: str = "paper"
     gamma: float = GAMMA
     learning_rate: float = 1e-3
@@ -96,6 +99,7 @@ class TrainConfig:
     log_every: int = 100
     checkpoint_every: int = 100
     mask_terminal: bool = True
+    backward: str = "auto"  # herdrl.updates: "kernel" for HeR/HoR-DRL under "auto"
     threads: int = 1
     env: EnvConfig = field(default_factory=EnvConfig)
 
@@ -112,6 +116,9 @@ class TrainConfig:
             raise ValueError(f"at most {TRAIN_CASES_PER_SEED - 1} episodes per seed")
         if not 1 <= self.val_cases <= 1000:
             raise ValueError(f"val_cases must be in 1..1000, got {self.val_cases}")
+        if self.backward not in BACKWARDS:
+            raise ValueError(f"TrainConfig.backward must be one of {BACKWARDS}, "
+                             f"got {self.backward!r}")
 
     @property
     def variant(self) -> str:
@@ -240,6 +247,7 @@ class Trainer:
         self.out = Path(out_dir)
         self.progress = progress
         torch.set_num_threads(cfg.threads)
+        torch.set_flush_denormal(True)  # denormal floats make Adam's and ReLU's kernels ~6x slower
         torch.manual_seed(cfg.seed)
         self.rng = np.random.default_rng(cfg.seed)  # exploration and minibatch draws
         sc = Scenario.parse(cfg.scenario)
@@ -247,8 +255,8 @@ class Trainer:
         self.target = build_model(cfg.method, cfg.variant, sc.humans, sc.other_robots)
         self.target.load_state_dict(self.model.state_dict())
         self.target.requires_grad_(False)
-        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.learning_rate,
-                                          fused=True)
+        self.learner = make_update(self.model, cfg.learning_rate, cfg.backward)
+        self.optimizer = self.learner.optimizer
         self.spec = ObservationSpec(cfg.profile, multi=(cfg.variant == "multi"),
                                     category=not cfg.method.endswith("-nocate"))
         self.discount = cfg.gamma ** (cfg.env.dt * cfg.env.robot_v_pref)
@@ -278,12 +286,8 @@ class Trainer:
         buf = self.buffer
         n = min(self.cfg.batch_size, buf.size)
         idx = torch.from_numpy(self.rng.integers(0, buf.size, n))
-        value = self.model(_squeeze_frames(buf.states[idx]))
-        loss = nn.functional.mse_loss(value, buf.targets[idx])
-        self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        self.optimizer.step()
-        return loss.item()
+        states = _squeeze_frames(buf.states.index_select(0, idx))
+        return self.learner.step(states, buf.targets.index_select(0, idx)).item()
 
     def _learn_after_episode(self) -> None:
         cfg = self.cfg
@@ -363,6 +367,7 @@ class Trainer:
     # ---------------------------------------------------------------- the loop
     def run(self) -> None:
         cfg = self.cfg
+        gc.freeze()  # the long-lived objects built so far need no more cyclic-GC passes
         self._clock = time.perf_counter()
         self._write_config()
         if not self.val_rows:
@@ -446,6 +451,7 @@ class Trainer:
         state = torch.load(out_dir / "last.pt", map_location="cpu", weights_only=False)
         cfg_dict = dict(state["config"])
         cfg_dict["env"] = _env_config(cfg_dict["env"])
+        cfg_dict.setdefault("backward", "autograd")  # runs saved before the kernel existed
         trainer = cls(TrainConfig(**cfg_dict), out_dir, progress)
         trainer.model.load_state_dict(state["model"])
         trainer.target.load_state_dict(state["target"])
@@ -498,7 +504,8 @@ def train_cli(args) -> int:
         env = replace(EnvConfig(), humans_after_goal=args.humans_after_goal)
         cfg = TrainConfig(method=args.policy, scenario=str(args.scenario), seed=args.seed,
                           episodes=args.episodes, num_envs=args.num_envs, profile=args.profile,
-                          checkpoint_every=args.checkpoint_every, threads=args.threads, env=env)
+                          checkpoint_every=args.checkpoint_every, threads=args.threads,
+                          backward=getattr(args, "backward", "auto"), env=env)
         trainer = Trainer(cfg, out, progress=not args.no_progress)
     trainer.run()
     print(f"{trainer.finished} episodes in {trainer.wall_time():.0f} s; best validation "

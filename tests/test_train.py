@@ -100,13 +100,13 @@ def test_a_run_follows_the_schedule(tmp_path):
     cfg = tiny()
     trainer = Trainer(cfg, tmp_path, progress=False)
     steps = []
-    original = trainer.optimizer.step
+    original = trainer.learner.step
 
     def counting_step(*args, **kwargs):
         steps.append(trainer.finished)
         return original(*args, **kwargs)
 
-    trainer.optimizer.step = counting_step
+    trainer.learner.step = counting_step
     trainer.run()
     # 4 updates after each of the 16 episodes, taken once that episode has finished
     assert len(steps) == 16 * 4

@@ -29,6 +29,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from herdrl.graphs import DenseGraph
+from herdrl.models import relational_kernel
 from herdrl.models.common import SELF_DIM, check_rows, mlp
 
 
@@ -192,4 +193,5 @@ class RelationalValueNet(nn.Module):
         return F.relu(self.conv2(hidden, plan, robot_only=True))
 
     def forward(self, states: torch.Tensor) -> torch.Tensor:
-        return self.value_net(self.robot_feature(states)).squeeze(-1)
+        """The same maths as value_net(robot_feature(states)), as few 2-D matmuls."""
+        return relational_kernel.RelationalKernel(self).forward(states)

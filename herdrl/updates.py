@@ -1,0 +1,111 @@
+"""One Adam step of MSE(V(s), y) on a minibatch: the trainer's learning step.
+
+Two implementations of the same step, chosen by `make_update(model, lr, backward)`:
+- `AutogradUpdate`: loss.backward(), then torch's fused Adam over the model's parameters.
+- `KernelUpdate` (HeR-DRL / HoR-DRL, i.e. `RelationalValueNet`): the hand-written backward of
+  `herdrl.models.relational_kernel`. The model's parameters become views into one flat buffer,
+  so Adam is one call of the same fused kernel over all of them (Adam is elementwise: the update
+  is per-parameter Adam's). tests/test_updates.py checks both against each other.
+
+Both return the minibatch loss as a 0-d tensor and keep `optimizer` (for checkpoints).
+"""
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from herdrl.models.graph_conv import RelationalValueNet
+from herdrl.models.relational_kernel import RelationalKernel
+
+BACKWARDS = ("auto", "autograd", "kernel")
+
+
+class AutogradUpdate:
+    def __init__(self, model: nn.Module, lr: float):
+        self.model = model
+        self.optimizer = torch.optim.Adam(model.parameters(), lr=lr, fused=True)
+
+    def step(self, states: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+        loss = nn.functional.mse_loss(self.model(states), targets)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        return loss.detach()
+
+
+def flatten_parameters(model: nn.Module, order: list[str]) -> tuple[nn.Parameter, dict]:
+    """Move the parameters named in `order` (all of the model's, each once) into one flat buffer,
+    values kept, and return it as a Parameter whose .grad is a second flat buffer, with
+    name -> (offset, size). The module's parameters stay Parameters (views into the buffer)."""
+    params = dict(model.named_parameters())
+    if sorted(order) != sorted(params):
+        raise ValueError(f"order must list every parameter once: {sorted(params)}")
+    total = sum(params[n].numel() for n in order)
+    flat = nn.Parameter(torch.empty(total, dtype=params[order[0]].dtype))
+    flat.grad = torch.zeros_like(flat)
+    spans, offset = {}, 0
+    with torch.no_grad():
+        for name in order:
+            p, size = params[name], params[name].numel()
+            flat[offset:offset + size].copy_(p.reshape(-1))
+            p.data = flat.data[offset:offset + size].view_as(p)
+            spans[name] = (offset, size)
+            offset += size
+    return flat, spans
+
+
+class KernelUpdate:
+    def __init__(self, model: RelationalValueNet, lr: float):
+        if not isinstance(model, RelationalValueNet):
+            raise ValueError(f"the hand-written backward exists for HeR-DRL / HoR-DRL only, "
+                             f"not {type(model).__name__}; use backward='autograd'")
+        self.model = model
+        names = [n for n, _ in model.named_parameters()]
+        convs = ("conv1", "conv2")
+        order = [n for n in names if not n.startswith(convs)]
+        for c in convs:  # rel_weight then root_weight: together they are one (2E, o*i) matrix
+            order += [f"{c}.rel_weight", f"{c}.root_weight", f"{c}.rel_bias"]
+        self.flat, spans = flatten_parameters(model, order)
+        params = dict(model.named_parameters())
+        grads = {n: self.flat.grad[o:o + s].view_as(params[n]) for n, (o, s) in spans.items()}
+        stacked = {}
+        for c in convs:
+            e, out, inp = params[f"{c}.rel_weight"].shape
+            start = spans[f"{c}.rel_weight"][0]
+            span = slice(start, start + 2 * e * out * inp)
+            stacked[c] = (self.flat.data[span].view(2 * e, out * inp),
+                          self.flat.grad[span].view(2 * e, out * inp))
+        self.kernel = RelationalKernel(model, grads, stacked)
+        self.optimizer = torch.optim.Adam([self.flat], lr=lr, fused=True)
+
+    @torch.no_grad()
+    def step(self, states: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+        value, saved = self.kernel.forward(states, keep=True)
+        diff = value - targets
+        self.kernel.backward(saved, diff * (2.0 / diff.numel()))
+        self._adam()
+        return diff.square().mean()
+
+    def _adam(self) -> None:
+        """optimizer.step(), minus its Python bookkeeping: the same fused kernel on the same
+        state tensors (torch.optim.Adam's `_fused_adam` for one parameter)."""
+        state = self.optimizer.state[self.flat]
+        if not state or not hasattr(torch, "_fused_adam_"):
+            self.optimizer.step()  # creates the state on the first call
+            return
+        group = self.optimizer.param_groups[0]
+        state["step"].add_(1)
+        torch._fused_adam_([self.flat], [self.flat.grad], [state["exp_avg"]],
+                           [state["exp_avg_sq"]], [], [state["step"]], amsgrad=False,
+                           lr=group["lr"], beta1=group["betas"][0], beta2=group["betas"][1],
+                           weight_decay=group["weight_decay"], eps=group["eps"],
+                           maximize=False, grad_scale=None, found_inf=None)
+
+
+def make_update(model: nn.Module, lr: float, backward: str = "auto"):
+    """'kernel' (HeR/HoR only), 'autograd', or 'auto' = the kernel where it exists."""
+    if backward not in BACKWARDS:
+        raise ValueError(f"unknown backward {backward!r}; expected one of {BACKWARDS}")
+    if backward == "kernel" or (backward == "auto" and isinstance(model, RelationalValueNet)):
+        return KernelUpdate(model, lr)
+    return AutogradUpdate(model, lr)
