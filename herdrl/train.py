@@ -52,7 +52,9 @@ from __future__ import annotations
 
 import gc
 import json
+import multiprocessing
 import time
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -100,6 +102,7 @@ class TrainConfig:
     checkpoint_every: int = 100
     mask_terminal: bool = True
     backward: str = "auto"  # herdrl.updates: "kernel" for HeR/HoR-DRL under "auto"
+    val_workers: int = 1  # validate in a second process (0: in this one); same results
     threads: int = 1
     env: EnvConfig = field(default_factory=EnvConfig)
 
@@ -116,6 +119,8 @@ class TrainConfig:
             raise ValueError(f"at most {TRAIN_CASES_PER_SEED - 1} episodes per seed")
         if not 1 <= self.val_cases <= 1000:
             raise ValueError(f"val_cases must be in 1..1000, got {self.val_cases}")
+        if self.val_workers not in (0, 1):
+            raise ValueError(f"TrainConfig.val_workers must be 0 or 1, got {self.val_workers}")
         if self.backward not in BACKWARDS:
             raise ValueError(f"TrainConfig.backward must be one of {BACKWARDS}, "
                              f"got {self.backward!r}")
@@ -237,6 +242,24 @@ def authors_log_row(records) -> dict:
     }
 
 
+def validation_summary(cfg: TrainConfig, state_dict: dict) -> dict:
+    """Greedy episodes of the given weights on validation cases 0..val_cases-1 (seeds 10..):
+    the summary of herdrl.metrics. Runs in the validation process (or in the trainer's)."""
+    torch.set_num_threads(cfg.threads)
+    torch.set_flush_denormal(True)
+    sc = Scenario.parse(cfg.scenario)
+    model = build_model(cfg.method, cfg.variant, sc.humans, sc.other_robots)
+    model.load_state_dict(state_dict)
+    model.eval()
+    spec = ObservationSpec(cfg.profile, multi=(cfg.variant == "multi"),
+                           category=not cfg.method.endswith("-nocate"))
+    policy = (FrameStackValuePolicy if FRAMES.get(cfg.method, 1) > 1 else ValuePolicy)(
+        model, spec, name=cfg.method)
+    records = run_episodes(policy, cfg.scenario, range(cfg.val_cases), phase="val",
+                           num_envs=min(100, cfg.val_cases), config=cfg.env, progress=False)
+    return summarize(records, cfg.env)
+
+
 class Trainer:
     """One run. `run()` trains until `config.episodes` episodes have finished; `save()` /
     `Trainer.resume()` checkpoint and restore everything, so a resumed run continues exactly
@@ -279,6 +302,10 @@ class Trainer:
         self.window_losses: list[float] = []
         self.log_rows: list[dict] = []
         self.val_rows: list[dict] = []
+        self._scratch = build_model(cfg.method, cfg.variant, sc.humans, sc.other_robots)
+        self._pending: list[list] = []  # [episode, weights, future] of unrecorded validations
+        self._pool: ProcessPoolExecutor | None = None
+        self._bar = None
 
     # ---------------------------------------------------------------- learning
     def update(self) -> float:
@@ -327,30 +354,44 @@ class Trainer:
         self.started += len(env_ids)
 
     # ---------------------------------------------------------------- validation, logs
-    def validate(self) -> dict:
-        policy = (FrameStackValuePolicy if self.frames > 1 else ValuePolicy)(
-            self.model, self.spec, name=self.cfg.method)
-        self.model.eval()
-        records = run_episodes(policy, self.cfg.scenario, range(self.cfg.val_cases),
-                               phase="val", num_envs=min(100, self.cfg.val_cases),
-                               config=self.cfg.env, progress=False)
-        self.model.train()
-        summary = summarize(records, self.cfg.env)
-        best = summary["average_return"] > self.best_return
-        if best:
-            self.best_return, self.best_episode = summary["average_return"], self.finished
-            save_checkpoint(self.out / "best.pt", self.model, self._meta())
-        self.val_rows.append({"episode": self.finished, **{
-            k: summary[k] for k in VAL_COLUMNS[1:-1]}, "best": int(best)})
-        _write_csv(self.out / "val_log.csv", self.val_rows)
-        return summary
+    def validate(self) -> None:
+        """Validate the current weights: a snapshot goes to the validation process (or is
+        validated here, val_workers = 0); `_collect` records the results in episode order."""
+        snapshot = {k: v.detach().clone() for k, v in self.model.state_dict().items()}
+        future = self._pool.submit(validation_summary, self.cfg, snapshot) if self._pool else None
+        self._pending.append([self.finished, snapshot, future])
+        if future is None:
+            self._collect(wait=True)
 
-    def _meta(self) -> dict:
+    def _collect(self, wait: bool = False) -> None:
+        """Record the validations that have finished (all of them if `wait`), oldest first."""
+        while self._pending:
+            episode, snapshot, future = self._pending[0]
+            if future is None:
+                summary = validation_summary(self.cfg, snapshot)
+            elif wait or future.done():
+                summary = future.result()
+            else:
+                return
+            self._pending.pop(0)
+            best = summary["average_return"] > self.best_return
+            if best:
+                self.best_return, self.best_episode = summary["average_return"], episode
+                self._scratch.load_state_dict(snapshot)
+                save_checkpoint(self.out / "best.pt", self._scratch, self._meta(episode))
+            self.val_rows.append({"episode": episode, **{
+                k: summary[k] for k in VAL_COLUMNS[1:-1]}, "best": int(best)})
+            _write_csv(self.out / "val_log.csv", self.val_rows)
+            if self._bar is not None:
+                self._bar.set_postfix(val_sr=f"{summary['success_rate']:.2f}",
+                                      best=f"{self.best_return:.3f}")
+
+    def _meta(self, episode: int) -> dict:
         sc = Scenario.parse(self.cfg.scenario)
         return {"method": self.cfg.method, "variant": self.cfg.variant, "humans": sc.humans,
                 "other_robots": sc.other_robots, "profile": self.cfg.profile,
                 "source": f"herdrl train ({self.out})", "train_seed": self.cfg.seed,
-                "episode": self.finished, "val_average_return": float(self.best_return),
+                "episode": episode, "val_average_return": float(self.best_return),
                 "git": git_revision()}
 
     def wall_time(self) -> float:
@@ -366,17 +407,33 @@ class Trainer:
 
     # ---------------------------------------------------------------- the loop
     def run(self) -> None:
+        """Train to cfg.episodes; validations run beside training in a forked process."""
+        if self.cfg.val_workers:
+            context = multiprocessing.get_context(
+                "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn")
+            self._pool = ProcessPoolExecutor(1, mp_context=context)
+            for entry in self._pending:  # restored from last.pt: validate them again
+                entry[2] = self._pool.submit(validation_summary, self.cfg, entry[1])
+        try:
+            self._run()
+        finally:
+            if self._pool is not None:
+                self._pool.shutdown(cancel_futures=True)
+                self._pool = None
+
+    def _run(self) -> None:
         cfg = self.cfg
         gc.freeze()  # the long-lived objects built so far need no more cyclic-GC passes
         self._clock = time.perf_counter()
         self._write_config()
-        if not self.val_rows:
+        if not self.val_rows and not self._pending:
             self.validate()  # episode 0, like the authors
         if self.history is None:  # a fresh run (a resumed one restores all of this)
             self.history = torch.zeros((cfg.num_envs, *self.buffer.states.shape[1:]))
             self._start(np.arange(min(cfg.num_envs, cfg.episodes)))
-        bar = tqdm(total=cfg.episodes, initial=self.finished, unit="ep", smoothing=0.02,
-                   disable=not self.progress, desc=f"{cfg.method} {cfg.scenario} seed {cfg.seed}")
+        bar = self._bar = tqdm(total=cfg.episodes, initial=self.finished, unit="ep",
+                               smoothing=0.02, disable=not self.progress,
+                               desc=f"{cfg.method} {cfg.scenario} seed {cfg.seed}")
         while self.finished < cfg.episodes:
             res = self.env.step(self._act())
             stepped = np.flatnonzero(res.active & self.running)
@@ -397,15 +454,18 @@ class Trainer:
                 if self.finished % cfg.log_every == 0:
                     self._log_row()
                 if self.finished % cfg.val_every == 0 or self.finished == cfg.episodes:
-                    summary = self.validate()
-                    bar.set_postfix(val_sr=f"{summary['success_rate']:.2f}",
-                                    best=f"{self.best_return:.3f}")
+                    self.validate()
+                self._collect()
                 checkpoint_due |= self.finished % cfg.checkpoint_every == 0
                 if self.started < cfg.episodes:
                     self._start(np.array([e]))
+            if self.finished == cfg.episodes:
+                self._collect(wait=True)
             if checkpoint_due or self.finished == cfg.episodes:
                 self.save()
+        self._collect(wait=True)
         bar.close()
+        self._bar = None
 
     # ---------------------------------------------------------------- persistence
     def _write_config(self) -> None:
@@ -438,6 +498,7 @@ class Trainer:
             "wall_time": self.wall_time(), "window": self.window,
             "window_losses": self.window_losses, "log_rows": self.log_rows,
             "val_rows": self.val_rows, "policy_state": _policy_state(self.policy),
+            "pending_validations": [(ep, snap) for ep, snap, _ in self._pending],
         }
         atomic_write(self.out / "last.pt", lambda fh: torch.save(state, fh))
 
@@ -464,6 +525,7 @@ class Trainer:
                      "val_rows"):
             setattr(trainer, name, state[name])
         trainer.wall_before = state["wall_time"]
+        trainer._pending = [[ep, snap, None] for ep, snap in state.get("pending_validations", [])]
         trainer.policy.__dict__.update(state["policy_state"])
         return trainer
 

@@ -141,6 +141,49 @@ def test_same_seed_and_num_envs_give_the_same_log(tmp_path):
     assert log_rows(a) != log_rows(c)
 
 
+def test_validation_in_a_second_process_changes_nothing(tmp_path):
+    a, b = tmp_path / "here", tmp_path / "there"
+    Trainer(tiny(val_workers=0), a, progress=False).run()
+    trainer = Trainer(tiny(val_workers=1), b, progress=False)
+    trainer.run()
+    assert trainer._pool is None and not trainer._pending  # shut down, all recorded
+    assert log_rows(a) == log_rows(b)
+    assert log_rows(a, "val_log.csv") == log_rows(b, "val_log.csv")
+    assert [int(r["episode"]) for r in log_rows(b, "val_log.csv")] == [0, 8, 16]
+    pa = torch.load(a / "best.pt", weights_only=True)
+    pb = torch.load(b / "best.pt", weights_only=True)
+    assert pa["meta"]["episode"] == pb["meta"]["episode"]
+    assert all(torch.equal(pa["state_dict"][k], pb["state_dict"][k]) for k in pa["state_dict"])
+
+
+def test_a_checkpoint_keeps_validations_still_running(tmp_path):
+    """A last.pt written while validations are still running holds their weights; resuming
+    from it records them exactly as an uninterrupted run does."""
+    reference = tmp_path / "reference"
+    Trainer(tiny(val_workers=0), reference, progress=False).run()
+    assert torch.load(reference / "last.pt", weights_only=False)["pending_validations"] == []
+
+    out = tmp_path / "run"
+    early = Trainer(tiny(val_workers=1), out, progress=False)
+    collect = early._collect
+    early._collect = lambda wait=False: collect(True) if wait else None  # results stay pending
+    save = early.save
+
+    def save_then_die():
+        save()
+        if early.finished >= 8:
+            raise KeyboardInterrupt  # a kill right after the checkpoint
+
+    early.save = save_then_die
+    with pytest.raises(KeyboardInterrupt):
+        early.run()
+    saved = torch.load(out / "last.pt", weights_only=False)
+    assert [ep for ep, _ in saved["pending_validations"]] == [0, 8]
+    Trainer.resume(out, progress=False).run()
+    assert log_rows(out, "val_log.csv") == log_rows(reference, "val_log.csv")
+    assert log_rows(out) == log_rows(reference)
+
+
 _CHILD = """
 import json, sys
 from herdrl.config import EnvConfig

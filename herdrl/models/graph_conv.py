@@ -80,7 +80,9 @@ def block_plan(graph: DenseGraph, sizes: tuple[int, ...],
     for g, size in enumerate(sizes):
         if size == 1:  # S_g = x_i: the self term joins the context term
             context[g, g] += self_term[g]
-    as_t = lambda a: torch.as_tensor(np.ascontiguousarray(a), dtype=torch.float32, device=device)
+    def as_t(a):
+        return torch.as_tensor(np.ascontiguousarray(a), dtype=torch.float32, device=device)
+
     return BlockPlan(as_t(context.reshape(num_g * num_g, -1)), as_t(self_term), as_t(ends),
                      tuple(int(s) for s in sizes))
 
