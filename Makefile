@@ -9,7 +9,7 @@ comma := ,
 export OMP_NUM_THREADS ?= 1
 export OMP_WAIT_POLICY ?= PASSIVE
 
-.PHONY: setup test lock bench clean-venv tables figures all replay train clean-results
+.PHONY: setup test lock bench bench-train clean-venv tables figures all replay train clean-results
 
 setup: $(STAMP)
 
@@ -29,6 +29,13 @@ test: setup
 bench: setup
 	$(PY) benchmarks/env_speed.py
 	$(PY) benchmarks/orca_speed.py
+	$(PY) benchmarks/update_speed.py
+
+# Time 500 training episodes per method and extrapolate to the full schedule. ST2 validates on
+# 10 cases, scaled to 100 (one 100-case ST2 validation takes about 10 min).
+bench-train: setup
+	$(PY) benchmarks/train_speed.py --episodes 500 --methods her-drl lm-sarl
+	$(PY) benchmarks/train_speed.py --episodes 500 --methods st2 --val-cases 10
 
 # Tables I, II and the ablation: papermill runs notebooks/{table1,table2,ablation}.ipynb into
 # paper_figures/ (md, csv, tex + executed notebooks and HTML). Evaluations are cached in
