@@ -31,11 +31,12 @@ bench: setup
 	$(PY) benchmarks/orca_speed.py
 	$(PY) benchmarks/update_speed.py
 
-# Time 500 training episodes per method and extrapolate to the full schedule. ST2 validates on
-# 10 cases, scaled to 100 (one 100-case ST2 validation takes about 10 min).
+# Time 500 training episodes per method (HeR-DRL, LM-SARL: ~5 min) and extrapolate to the full
+# schedule. ST2 costs ~7 s per episode here, so it gets 50 episodes and validates on 10 cases,
+# scaled to 100 (~6 min).
 bench-train: setup
 	$(PY) benchmarks/train_speed.py --episodes 500 --methods her-drl lm-sarl
-	$(PY) benchmarks/train_speed.py --episodes 500 --methods st2 --val-cases 10
+	$(PY) benchmarks/train_speed.py --episodes 50 --methods st2 --val-cases 10
 
 # Tables I, II and the ablation: papermill runs notebooks/{table1,table2,ablation}.ipynb into
 # paper_figures/ (md, csv, tex + executed notebooks and HTML). Evaluations are cached in

@@ -97,11 +97,11 @@ def bench(method: str, scenario: str, episodes: int, num_envs: int, val_workers:
     val_path = trainer.validate.seconds + trainer._collect.seconds
     # validations at 0, episodes / 2 and the end; the last one is always waited for in full
     val_each = max(val_path - val_alone, 0.0) / max(trainer.validate.calls - 1, 1)
-    scale = 100 / val_cases  # the schedule validates on 100 cases (cost ~ proportional)
-    val_each, val_alone, val_path = val_each * scale, val_alone * scale, val_path * scale
     update_ms = 1e3 * trainer.update.seconds / trainer.update.calls
     acting = trainer._act.seconds + env_step.seconds
     other = wall - trainer.update.seconds - acting - val_path
+    scale = 100 / val_cases  # the schedule validates on 100 cases (cost ~ proportional)
+    val_each, val_alone, val_path = val_each * scale, val_alone * scale, val_path * scale
     return {"method": method, "wall": wall, "update_ms": update_ms, "updates": trainer.update.calls,
             "acting_s": acting, "act_s": trainer._act.seconds, "env_s": env_step.seconds,
             "val_s": val_each, "val_alone_s": val_alone, "val_path_s": val_path, "other_s": other,

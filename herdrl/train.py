@@ -178,7 +178,7 @@ class ReplayBuffer:
             idx = torch.arange(self.size)
         else:
             idx = (self.stale_from + torch.arange(self.stale)) % self.capacity
-        for part in idx.split(chunk):
+        for part in idx.split(chunk) if len(idx) else ():  # nothing stale: no forward at all
             value = target_net(_squeeze_frames(self.next_states[part]))
             keep = 1.0 - self.terminal[part] if mask else 1.0
             self.targets[part] = self.rewards[part] + discount * value * keep

@@ -96,6 +96,31 @@ def test_replay_buffer_is_a_ring():
     assert buf.states[0, 0, 0, 0] == 5.0  # slot 0 overwritten by the 6th push
 
 
+def test_refreshing_with_nothing_stale_runs_no_forward():
+    """Two episodes finishing on one step refresh twice; the second has nothing to refresh
+    (ST2 cannot take an empty batch, so the old code crashed there)."""
+    buf = ReplayBuffer(8, (3, 2, 13))
+    buf.push(torch.zeros(2, 3, 2, 13), torch.ones(2), torch.zeros(2), torch.zeros(2, 3, 2, 13))
+
+    class Net(nn.Module):
+        def forward(self, x):
+            if len(x) == 0:
+                raise AssertionError("forward on an empty batch")
+            return torch.full((len(x),), 2.0)
+
+    buf.refresh_targets(Net(), 0.5, mask=True)
+    buf.refresh_targets(Net(), 0.5, mask=True)
+    assert buf.targets[:2].tolist() == [2.0, 2.0]
+
+
+def test_a_frame_stacking_model_trains(tmp_path):
+    trainer = Trainer(tiny(method="st2", episodes=4, num_envs=4, val_every=4, val_cases=2,
+                           val_workers=0), tmp_path, progress=False)
+    trainer.run()
+    assert trainer.finished == 4 and trainer.buffer.states.shape[1] == 3
+    assert [int(r["episode"]) for r in log_rows(tmp_path)] == [4]
+
+
 def test_a_run_follows_the_schedule(tmp_path):
     cfg = tiny()
     trainer = Trainer(cfg, tmp_path, progress=False)
