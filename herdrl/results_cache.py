@@ -351,10 +351,12 @@ def _resolve(checkpoint) -> tuple[Path | None, str | None, str, dict]:
                     _read_meta(checkpoint.path))
         info = read_index()["checkpoints"].get(ikey)
         if info is None:
+            command = registry.produce_command(checkpoint.method, checkpoint.variant,
+                                               checkpoint.source)
             raise NotAvailable(
                 f"no {checkpoint.variant}-robot {checkpoint.method} checkpoint "
                 f"({checkpoint.source}) at {checkpoint.path} and no cached result; produce it "
-                f"with: {registry.produce_command(checkpoint.method, checkpoint.variant, checkpoint.source)}")
+                f"with: {command}")
         return None, ikey, info["sha256_16"], dict(info["meta"])
     path = Path(checkpoint)
     if not path.is_file():

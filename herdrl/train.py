@@ -390,7 +390,7 @@ class Trainer:
         sc = Scenario.parse(self.cfg.scenario)
         return {"method": self.cfg.method, "variant": self.cfg.variant, "humans": sc.humans,
                 "other_robots": sc.other_robots, "profile": self.cfg.profile,
-                "source": f"herdrl train ({self.out})", "train_seed": self.cfg.seed,
+                "source": f"herdrl train ({_shown_path(self.out)})", "train_seed": self.cfg.seed,
                 "episode": episode, "val_average_return": float(self.best_return),
                 "git": git_revision()}
 
@@ -528,6 +528,16 @@ class Trainer:
         trainer._pending = [[ep, snap, None] for ep, snap in state.get("pending_validations", [])]
         trainer.policy.__dict__.update(state["policy_state"])
         return trainer
+
+
+def _shown_path(path: Path) -> str:
+    """The run folder relative to the working directory when inside it (checkpoints then name
+    data/runs/..., not the machine's absolute path), else absolute."""
+    path = Path(path).resolve()
+    try:
+        return str(path.relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)
 
 
 def _policy_state(policy: ValuePolicy) -> dict:

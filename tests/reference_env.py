@@ -49,9 +49,11 @@ class ReferenceCrowdSim:
         layout, self.rng = generate_case(scenario, seed, cfg)
         self.nonstop = nonstop
         h = layout.scenario.humans
-        mk = lambda k: dict(px=float(layout.start[k, 0]), py=float(layout.start[k, 1]),
-                            gx=float(layout.goal[k, 0]), gy=float(layout.goal[k, 1]),
-                            vx=0.0, vy=0.0, r=0.3, reach=0)
+
+        def mk(k):
+            return dict(px=float(layout.start[k, 0]), py=float(layout.start[k, 1]),
+                        gx=float(layout.goal[k, 0]), gy=float(layout.goal[k, 1]),
+                        vx=0.0, vy=0.0, r=0.3, reach=0)
         self.robot = dict(mk(0), theta=math.pi / 2)
         self.humans = [mk(k) for k in range(1, 1 + h)]
         self.others = [mk(k) for k in range(1 + h, layout.start.shape[0])]

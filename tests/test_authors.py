@@ -79,7 +79,8 @@ def _pyg_her_value(sd, states, variant, humans=5, others=2):
             return self.conv2(self.conv1(x, edge_index).relu(), edge_index).relu()
 
     prefix = "GNN." if variant == "single" else "conv."
-    part = lambda p: {k[len(p):]: v for k, v in sd.items() if k.startswith(p)}
+    def part(p):
+        return {k[len(p):]: v for k, v in sd.items() if k.startswith(p)}
     emb = {name: mlp(sd[f"{name}.0.weight"].shape[1], [64, 32], True)
            for name in ("w_r", "w_h", "w_o") if f"{name}.0.weight" in sd}
     for name, net in emb.items():

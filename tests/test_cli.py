@@ -77,7 +77,8 @@ def test_import_authors_then_evaluate_checkpoint(shared_dir, tmp_path):
                      (tmp_path / "ck").rglob("*.pt"))
     assert len(written) == 14 and "multi/HeR_DRL.pt" in written
     out = tmp_path / "her.csv"
-    code, stdout, stderr = run_cli("evaluate", "--checkpoint", str(tmp_path / "ck/multi/HeR_DRL.pt"),
+    code, stdout, stderr = run_cli("evaluate", "--checkpoint",
+                                   str(tmp_path / "ck/multi/HeR_DRL.pt"),
                                    "--cases", "5", "--humans-after-goal", "stop", "--backend",
                                    "rvo2", "--profile", "authors", "--out", str(out))
     assert code == 0, stderr

@@ -159,7 +159,9 @@ def test_build_model_rejects_unknown_options():
 # --- graphs ---------------------------------------------------------------------------------
 
 def test_edge_types_follow_the_authors_rules():
-    names = lambda *a: [e.name for e in graphs.her_edge_types(*a)]
+    def names(*a):
+        return [e.name for e in graphs.her_edge_types(*a)]
+
     assert len(names("multi", 5, 2)) == 8
     assert "other_robot__affect__other_robot" not in names("multi", 5, 1)
     assert "human__affect__human" not in names("multi", 1, 2)

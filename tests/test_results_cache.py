@@ -85,7 +85,8 @@ def test_missing_checkpoint_names_the_command(dirs):
         rc.lookup(ref, "5H", cases=2)
     assert rc.known_checkpoints("lm-sarl", "single", "ours") == []
     assert rc.known_checkpoints("her-drl", "multi", "authors") == []
-    rows = tb.evaluation_rows("5H", "lm-sarl", "single", "5H", table="I", cases=2, log=lambda *a: None)
+    rows = tb.evaluation_rows("5H", "lm-sarl", "single", "5H", table="I", cases=2,
+                              log=lambda *a: None)
     assert [r.status for r in rows] == ["not available", "not available"]
     assert "import-authors" in rows[0].note and "herdrl train" in rows[1].note
 
