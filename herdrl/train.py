@@ -53,6 +53,9 @@ from __future__ import annotations
 import gc
 import json
 import multiprocessing
+import os
+import signal
+import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
@@ -242,6 +245,18 @@ def authors_log_row(records) -> dict:
     }
 
 
+def _worker_init(parent_pid: int) -> None:
+    """The validation process dies with the trainer, even a SIGKILLed one (a forked worker
+    holds its own copy of the task pipe, so it would otherwise wait forever)."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        PR_SET_PDEATHSIG = 1
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL))
+    if os.getppid() != parent_pid:  # the trainer died before prctl took effect
+        os._exit(0)
+
+
 def validation_summary(cfg: TrainConfig, state_dict: dict) -> dict:
     """Greedy episodes of the given weights on validation cases 0..val_cases-1 (seeds 10..):
     the summary of herdrl.metrics. Runs in the validation process (or in the trainer's)."""
@@ -411,7 +426,8 @@ class Trainer:
         if self.cfg.val_workers:
             context = multiprocessing.get_context(
                 "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn")
-            self._pool = ProcessPoolExecutor(1, mp_context=context)
+            self._pool = ProcessPoolExecutor(1, mp_context=context, initializer=_worker_init,
+                                             initargs=(os.getpid(),))
             for entry in self._pending:  # restored from last.pt: validate them again
                 entry[2] = self._pool.submit(validation_summary, self.cfg, entry[1])
         try:

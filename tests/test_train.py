@@ -225,6 +225,17 @@ def _last_checkpoint_episode(out: Path) -> int:
     return torch.load(path, map_location="cpu", weights_only=False)["finished"]
 
 
+def _processes_mentioning(text: str) -> list[int]:
+    pids = []
+    for proc in Path("/proc").glob("[0-9]*"):
+        try:
+            if text in (proc / "cmdline").read_bytes().decode(errors="replace"):
+                pids.append(int(proc.name))
+        except OSError:
+            continue
+    return pids
+
+
 def test_sigkill_then_resume_gives_the_uninterrupted_log(tmp_path):
     cfg = tiny(episodes=20)
     reference = tmp_path / "reference"
@@ -245,6 +256,11 @@ def test_sigkill_then_resume_gives_the_uninterrupted_log(tmp_path):
     finally:
         child.wait()
     assert child.returncode == -signal.SIGKILL
+    if Path("/proc").is_dir():  # its validation process (same command line) died with it
+        deadline = time.monotonic() + 10
+        while _processes_mentioning(str(killed)) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert _processes_mentioning(str(killed)) == []
     done = _last_checkpoint_episode(killed)
     assert 8 <= done < 20
     # every file left behind is whole (atomic writes), whatever moment the kill hit
