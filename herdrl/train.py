@@ -255,13 +255,16 @@ def _worker_init(parent_pid: int) -> None:
         ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL))
     if os.getppid() != parent_pid:  # the trainer died before prctl took effect
         os._exit(0)
+    # one thread: it has the second core to itself, and a forked child must not enter the
+    # OpenMP pool its parent may have started (--threads > 1)
+    torch.set_num_threads(1)
+    torch.set_flush_denormal(True)
 
 
 def validation_summary(cfg: TrainConfig, state_dict: dict) -> dict:
     """Greedy episodes of the given weights on validation cases 0..val_cases-1 (seeds 10..):
-    the summary of herdrl.metrics. Runs in the validation process (or in the trainer's)."""
-    torch.set_num_threads(cfg.threads)
-    torch.set_flush_denormal(True)
+    the summary of herdrl.metrics. Runs in the validation process (or in the trainer's, with
+    its thread settings)."""
     sc = Scenario.parse(cfg.scenario)
     model = build_model(cfg.method, cfg.variant, sc.humans, sc.other_robots)
     model.load_state_dict(state_dict)
