@@ -90,6 +90,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="training episodes (default: 10000 single-robot, 15000 multi-robot)")
     tr.add_argument("--num-envs", type=_positive, default=16)
     tr.add_argument("--threads", type=_positive, default=1, help="torch threads")
+    tr.add_argument("--val-workers", type=int, choices=(0, 1), default=1,
+                    help="1: validate in a second process beside training (same results); "
+                         "0: in the training process")
     tr.add_argument("--backward", choices=("auto", "autograd", "kernel"), default="auto",
                     help="learning step: the hand-written backward of HeR/HoR-DRL ('kernel', "
                          "what 'auto' picks for them) or torch autograd (herdrl/updates.py)")

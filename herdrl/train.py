@@ -596,7 +596,8 @@ def train_cli(args) -> int:
         cfg = TrainConfig(method=args.policy, scenario=str(args.scenario), seed=args.seed,
                           episodes=args.episodes, num_envs=args.num_envs, profile=args.profile,
                           checkpoint_every=args.checkpoint_every, threads=args.threads,
-                          backward=getattr(args, "backward", "auto"), env=env)
+                          backward=getattr(args, "backward", "auto"),
+                          val_workers=getattr(args, "val_workers", 1), env=env)
         trainer = Trainer(cfg, out, progress=not args.no_progress)
     trainer.run()
     print(f"{trainer.finished} episodes in {trainer.wall_time():.0f} s; best validation "
