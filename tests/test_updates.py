@@ -120,3 +120,13 @@ def test_make_update_picks_and_refuses():
         make_update(sarl, 1e-3, "kernel")
     with pytest.raises(ValueError, match="unknown backward"):
         make_update(sarl, 1e-3, "fast")
+
+
+def test_backward_without_gradient_buffers_is_refused():
+    model = build_model("her-drl", "multi", 5, 2)
+    x, y = batch(model)
+    kernel = RelationalKernel(model)  # the inference form: no gradient views
+    with torch.no_grad():
+        value, saved = kernel.forward(x, keep=True)
+        with pytest.raises(ValueError, match="needs `grads` and `stacked`"):
+            kernel.backward(saved, value - y)

@@ -146,7 +146,7 @@ class RelationalKernel:
         emb = [a[-1] for a in emb_acts]  # (n_g * B, F)
 
         c1, c2 = self.convs
-        e1, o, i = c1.rel_weight.shape
+        _, o, i = c1.rel_weight.shape
         w1 = c1.weights()
         r1t = (plan.context @ w1).view(num_g, num_g, o, i).permute(1, 3, 0, 2).reshape(
             num_g * i, num_g * o)
@@ -199,8 +199,11 @@ class RelationalKernel:
         sizes = plan.sizes
         num_g = len(sizes)
         c1, c2 = self.convs
-        e1, o, i = c1.rel_weight.shape
-        e2, o2, i2 = c2.rel_weight.shape
+        if c1.g_stacked is None or c2.g_stacked is None:
+            raise ValueError("RelationalKernel.backward needs `grads` and `stacked` gradient "
+                             "views (see herdrl.updates.KernelUpdate)")
+        _, o, i = c1.rel_weight.shape
+        _, o2, i2 = c2.rel_weight.shape
 
         # head, then layer 2 (robot node only)
         d_robot = self._mlp_backward(self.head, head, dvalue.view(b, 1), False, True)
