@@ -245,6 +245,15 @@ def authors_log_row(records) -> dict:
     }
 
 
+def acting_policy(cfg: TrainConfig, model: nn.Module) -> ValuePolicy:
+    """The greedy lookahead policy of `model` with the run's observation profile (frame
+    stacks for ST2): what training acts with and validation evaluates."""
+    spec = ObservationSpec(cfg.profile, multi=(cfg.variant == "multi"),
+                           category=not cfg.method.endswith("-nocate"))
+    cls = FrameStackValuePolicy if FRAMES.get(cfg.method, 1) > 1 else ValuePolicy
+    return cls(model, spec, name=cfg.method)
+
+
 def _worker_init(parent_pid: int) -> None:
     """The validation process dies with the trainer, even a SIGKILLed one (a forked worker
     holds its own copy of the task pipe, so it would otherwise wait forever)."""
@@ -269,12 +278,9 @@ def validation_summary(cfg: TrainConfig, state_dict: dict) -> dict:
     model = build_model(cfg.method, cfg.variant, sc.humans, sc.other_robots)
     model.load_state_dict(state_dict)
     model.eval()
-    spec = ObservationSpec(cfg.profile, multi=(cfg.variant == "multi"),
-                           category=not cfg.method.endswith("-nocate"))
-    policy = (FrameStackValuePolicy if FRAMES.get(cfg.method, 1) > 1 else ValuePolicy)(
-        model, spec, name=cfg.method)
-    records = run_episodes(policy, cfg.scenario, range(cfg.val_cases), phase="val",
-                           num_envs=min(100, cfg.val_cases), config=cfg.env, progress=False)
+    records = run_episodes(acting_policy(cfg, model), cfg.scenario, range(cfg.val_cases),
+                           phase="val", num_envs=min(100, cfg.val_cases), config=cfg.env,
+                           progress=False)
     return summarize(records, cfg.env)
 
 
@@ -288,7 +294,7 @@ class Trainer:
         self.out = Path(out_dir)
         self.progress = progress
         torch.set_num_threads(cfg.threads)
-        torch.set_flush_denormal(True)  # denormal floats make Adam's and ReLU's kernels ~6x slower
+        torch.set_flush_denormal(True)  # denormals slowed Adam's kernel ~6x (README, Training)
         torch.manual_seed(cfg.seed)
         self.rng = np.random.default_rng(cfg.seed)  # exploration and minibatch draws
         sc = Scenario.parse(cfg.scenario)
@@ -298,12 +304,10 @@ class Trainer:
         self.target.requires_grad_(False)
         self.learner = make_update(self.model, cfg.learning_rate, cfg.backward)
         self.optimizer = self.learner.optimizer
-        self.spec = ObservationSpec(cfg.profile, multi=(cfg.variant == "multi"),
-                                    category=not cfg.method.endswith("-nocate"))
+        self.policy = acting_policy(cfg, self.model)
+        self.spec = self.policy.spec
         self.discount = cfg.gamma ** (cfg.env.dt * cfg.env.robot_v_pref)
         self.frames = FRAMES.get(cfg.method, 1)
-        self.policy = (FrameStackValuePolicy if self.frames > 1 else ValuePolicy)(
-            self.model, self.spec, name=cfg.method)
         self.buffer = ReplayBuffer(cfg.capacity, (self.frames, sc.num_agents - 1, self.spec.dim))
         E = cfg.num_envs
         self.env = VecCrowdEnv(E, sc, cfg.env)
