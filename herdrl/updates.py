@@ -15,9 +15,10 @@ import torch
 from torch import nn
 
 from herdrl.models.graph_conv import RelationalValueNet
+from herdrl.models.relational_fused import FusedRelational, fused_available
 from herdrl.models.relational_kernel import RelationalKernel
 
-BACKWARDS = ("auto", "autograd", "kernel")
+BACKWARDS = ("auto", "autograd", "kernel", "fused")
 
 
 class AutogradUpdate:
@@ -76,6 +77,7 @@ class KernelUpdate:
             stacked[c] = (self.flat.data[span].view(2 * e, out * inp),
                           self.flat.grad[span].view(2 * e, out * inp))
         self.kernel = RelationalKernel(model, grads, stacked)
+        self.spans = spans
         self.optimizer = torch.optim.Adam([self.flat], lr=lr, fused=True)
 
     @torch.no_grad()
@@ -102,10 +104,29 @@ class KernelUpdate:
                            maximize=False, grad_scale=None, found_inf=None)
 
 
+class FusedUpdate(KernelUpdate):
+    """KernelUpdate's parameter layout and Adam, with forward + backward as one compiled call
+    (herdrl.models.relational_fused)."""
+
+    def __init__(self, model: RelationalValueNet, lr: float):
+        super().__init__(model, lr)
+        self.fused = FusedRelational(model, self.flat, self.spans)
+
+    @torch.no_grad()
+    def step(self, states: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+        loss = self.fused.step(states, targets)
+        self._adam()
+        return torch.tensor(loss)
+
+
 def make_update(model: nn.Module, lr: float, backward: str = "auto"):
-    """'kernel' (HeR/HoR only), 'autograd', or 'auto' = the kernel where it exists."""
+    """'fused' or 'kernel' (HeR/HoR only), 'autograd', or 'auto' = the fastest that exists
+    for the model: fused where this torch exports BLAS sgemm_, else kernel, else autograd."""
     if backward not in BACKWARDS:
         raise ValueError(f"unknown backward {backward!r}; expected one of {BACKWARDS}")
-    if backward == "kernel" or (backward == "auto" and isinstance(model, RelationalValueNet)):
+    relational = isinstance(model, RelationalValueNet)
+    if backward == "fused" or (backward == "auto" and relational and fused_available()):
+        return FusedUpdate(model, lr)
+    if backward == "kernel" or (backward == "auto" and relational):
         return KernelUpdate(model, lr)
     return AutogradUpdate(model, lr)

@@ -1,0 +1,520 @@
+"""One HeR/HoR-DRL learning step (forward, loss, backward) as one compiled call.
+
+The maths and the node-major block layout are those of `relational_kernel.py` (read that first;
+its docstring gives the equations). Here every matrix product is one call of BLAS `sgemm_`, the
+MKL routine inside libtorch that torch.mm itself calls for float32, and the elementwise work
+(biases, ReLUs, node sums, the weight permutations) is numba loops. An update is then one Python
+call instead of ~160 torch operations, whose dispatch was most of its time (benchmarks/
+update_speed.py measures the three implementations side by side).
+
+`fused_available()` says whether this torch build exports `sgemm_` (x86-64 Linux wheels, MKL);
+elsewhere `herdrl.updates.make_update` keeps the torch kernel. tests/test_updates.py checks every
+gradient against autograd.
+
+Buffers are 1-D float32 arrays in row-major order; `_gemm(ta, tb, m, n, k, a, b, c, beta)`
+computes c (m, n) = op(a) @ op(b) + beta * c, op(a) = a (m, k) or, if ta, a stored (k, m)
+transposed; op(b) likewise with b stored (k, n) or (n, k).
+"""
+from __future__ import annotations
+
+import os
+
+import llvmlite.binding as llvm
+import numpy as np
+import torch
+from numba import njit, types
+
+from herdrl.models.common import SELF_DIM, check_rows
+
+
+def _load_sgemm() -> bool:
+    lib = os.path.join(os.path.dirname(torch.__file__), "lib", "libtorch_cpu.so")
+    if not os.path.exists(lib):
+        return False
+    try:
+        llvm.load_library_permanently(lib)
+    except RuntimeError:
+        return False
+    return bool(llvm.address_of_symbol("sgemm_"))
+
+
+_HAVE_SGEMM = _load_sgemm()
+# Fortran BLAS: every argument by pointer (transa, transb, m, n, k, alpha, a, lda, b, ldb,
+# beta, c, ldc); LP64 (32-bit) integers, as torch's MKL uses
+_sgemm = types.ExternalFunction("sgemm_", types.void(*([types.voidptr] * 13)))
+_NO, _TRANS = 78, 84  # 'N', 'T'
+
+
+def fused_available() -> bool:
+    return _HAVE_SGEMM
+
+
+@njit(cache=True)
+def _gemm(ta, tb, m, n, k, a, b, c, beta, ints, floats, flags):
+    if m == 0 or n == 0:
+        return
+    # row-major c = op(a) op(b) is column-major c^T = op(b)^T op(a)^T: swap the operands
+    ints[0], ints[1], ints[2] = n, m, k
+    ints[3] = k if tb else n  # leading dimension of b as stored
+    ints[4] = m if ta else k  # of a
+    ints[5] = n
+    flags[0] = _TRANS if tb else _NO
+    flags[1] = _TRANS if ta else _NO
+    floats[0], floats[1] = 1.0, beta
+    _sgemm(flags[0:].ctypes, flags[1:].ctypes, ints[0:].ctypes, ints[1:].ctypes,
+           ints[2:].ctypes, floats[0:].ctypes, b.ctypes, ints[3:].ctypes, a.ctypes,
+           ints[4:].ctypes, floats[1:].ctypes, c.ctypes, ints[5:].ctypes)
+
+
+@njit(cache=True)
+def _relu(x):
+    zero = np.float32(0.0)
+    for r in range(x.size):  # a select, not a branch: it vectorises, and keeps NaN
+        v = x[r]
+        x[r] = zero if v < zero else v
+
+
+@njit(cache=True)
+def _relu_grad(d, out):
+    """d = d where out > 0 else 0, in place (torch's threshold_backward at 0)."""
+    zero = np.float32(0.0)
+    for r in range(d.size):
+        d[r] = d[r] if out[r] > zero else zero
+
+
+# Bias gradients are column sums; they follow the order of torch's float sum over a matrix's
+# rows (aten/src/ATen/native/cpu/SumKernel.cpp, cascade_sum), so that they are bitwise the
+# torch kernel's: sums of 16-row chunks, chunk sums added up in levels (multi_row_sum), and for
+# the last column groups the rows taken 4-way interleaved first (row_sum). VEC is the length of
+# torch's float vector on this CPU.
+VEC = 8  # floats per vector in those kernels (AVX2 width; also on AVX-512 machines, measured)
+
+
+@njit(cache=True)
+def _ceil_log2(x):
+    if x <= 2:
+        return 1
+    n, v = 0, x - 1
+    while v > 0:
+        v >>= 1
+        n += 1
+    return n
+
+
+@njit(cache=True)
+def _cascade(d, cols, c0, c1, row0, row_step, size, out):
+    """out[c - c0] = multi_row_sum of column c over rows row0 + t * row_step, t < size."""
+    w = c1 - c0
+    power = max(4, _ceil_log2(size) // 4)
+    step = 1 << power
+    mask = step - 1
+    acc = np.zeros((4, w), np.float32)
+    i = 0
+    while i + step <= size:
+        for _ in range(step):
+            base = (row0 + i * row_step) * cols + c0
+            for c in range(w):
+                acc[0, c] += d[base + c]
+            i += 1
+        for j in range(1, 4):
+            for c in range(w):
+                acc[j, c] += acc[j - 1, c]
+                acc[j - 1, c] = 0.0
+            if (i & (mask << (j * power))) != 0:
+                break
+    while i < size:
+        base = (row0 + i * row_step) * cols + c0
+        for c in range(w):
+            acc[0, c] += d[base + c]
+        i += 1
+    for c in range(w):
+        total = acc[0, c]
+        for j in range(1, 4):
+            total += acc[j, c]
+        out[c] = total
+
+
+@njit(cache=True)
+def _row_sum(d, cols, c0, c1, rows, out):
+    """torch's row_sum per column: the rows 4-way interleaved, then the leftover rows."""
+    w = c1 - c0
+    n4 = rows // 4
+    part = np.empty((4, w), np.float32)
+    for k in range(4):
+        _cascade(d, cols, c0, c1, k, 4, n4, part[k])
+    for r in range(4 * n4, rows):
+        for c in range(w):
+            part[0, c] += d[r * cols + c0 + c]
+    for c in range(w):
+        total = part[0, c]
+        for k in range(1, 4):
+            total += part[k, c]
+        out[c] = total
+
+
+@njit(cache=True)
+def _col_sums(d, rows, cols, out, vec):
+    """out = d.sum(0) for d (rows, cols) row-major, bitwise as torch computes it."""
+    if cols == 1:  # a contiguous reduction: vector lanes first, then the leftover elements
+        if rows < vec:
+            _row_sum(d, 1, 0, 1, rows, out)
+            return
+        nv = rows // vec
+        lanes = np.empty(vec, np.float32)
+        _row_sum(d, vec, 0, vec, nv, lanes)
+        total = np.float32(0.0)
+        for k in range(nv * vec, rows):
+            total += d[k]
+        for k in range(vec):
+            total += lanes[k]
+        out[0] = total
+        return
+    j = 0
+    group = 4 * vec if cols >= vec else 4  # vectorised or scalar outer sum
+    while j + group <= cols:
+        _cascade(d, cols, j, j + group, 0, 1, rows, out[j:j + group])
+        j += group
+    if cols >= vec:
+        while j + vec <= cols:
+            _row_sum(d, cols, j, j + vec, rows, out[j:j + vec])
+            j += vec
+    if j < cols:
+        _row_sum(d, cols, j, cols, rows, out[j:cols])
+
+
+@njit(cache=True)
+def _mlp_forward(P, tab, nl, x, rows, relu_last, acts, s):
+    """Append the output of each layer (after its ReLU) to acts; x (rows, in) is acts[-1]."""
+    for layer in range(nl):
+        w, b, out, inp = tab[layer, 0], tab[layer, 1], tab[layer, 2], tab[layer, 3]
+        y = np.empty(rows * out, np.float32)
+        for r in range(rows):  # bias first, then y += x W^T (torch's addmm)
+            for c in range(out):
+                y[r * out + c] = P[b + c]
+        _gemm(False, True, rows, out, inp, x, P[w:w + out * inp], y, 1.0, s[0], s[1], s[2])
+        if relu_last or layer < nl - 1:
+            _relu(y)
+        acts.append(y)
+        x = y
+
+
+@njit(cache=True)
+def _mlp_backward(P, Gr, tab, nl, acts, base, dy, rows, relu_last, need_input_grad, s, vec):
+    """Weight / bias gradients of an _mlp_forward whose input is acts[base]; returns d input
+    (or dy unchanged when not needed)."""
+    for layer in range(nl - 1, -1, -1):
+        w, b, out, inp = tab[layer, 0], tab[layer, 1], tab[layer, 2], tab[layer, 3]
+        if relu_last or layer < nl - 1:
+            _relu_grad(dy, acts[base + layer + 1])
+        _gemm(True, False, out, inp, rows, dy, acts[base + layer], Gr[w:w + out * inp], 0.0,
+              s[0], s[1], s[2])
+        _col_sums(dy, rows, out, Gr[b:b + out], vec)
+        if layer == 0 and not need_input_grad:
+            return dy
+        dx = np.empty(rows * inp, np.float32)
+        _gemm(False, False, rows, inp, out, dy, P[w:w + out * inp], dx, 0.0, s[0], s[1], s[2])
+        dy = dx
+    return dy
+
+
+@njit(cache=True)
+def _forward(X, P, mlp_tab, mlp_nl, conv_tab, num_e, sizes, context, self_term, bias, s):
+    """V for rows X (B, N, D) and everything the backward pass needs."""
+    b, d_in = X.shape[0], X.shape[2]
+    num_g = sizes.size
+    e2 = 2 * num_e
+    acts = []  # per block g: input, then each layer's output; then the head's
+    bases = np.zeros(num_g + 2, np.int64)
+    start = 0
+    for g in range(num_g):
+        bases[g] = len(acts)
+        n_g = sizes[g]
+        if g == 0:
+            inp = np.empty(b * SELF_DIM, np.float32)
+            for j in range(b):
+                for c in range(SELF_DIM):
+                    inp[j * SELF_DIM + c] = X[j, 0, c]
+        else:
+            width = d_in - SELF_DIM
+            inp = np.empty(n_g * b * width, np.float32)
+            for k in range(n_g):  # node-major: row k * B + j is node k of sample j
+                for j in range(b):
+                    r = (k * b + j) * width
+                    for c in range(width):
+                        inp[r + c] = X[j, start + k, SELF_DIM + c]
+            start += n_g
+        acts.append(inp)
+        _mlp_forward(P, mlp_tab[g], mlp_nl[g], inp, n_g * b, True, acts, s)
+
+    # layer 1: context term of every block from the block sums, self term for multi-node blocks
+    w1, bias1_off, o, i = conv_tab[0, 0], conv_tab[0, 1], conv_tab[0, 2], conv_tab[0, 3]
+    oi = o * i
+    r_all = np.empty(num_g * num_g * oi, np.float32)
+    _gemm(False, False, num_g * num_g, oi, e2, context, P[w1:w1 + e2 * oi], r_all, 0.0,
+          s[0], s[1], s[2])
+    r1t = np.empty(num_g * i * num_g * o, np.float32)  # (G i, G o)
+    for h in range(num_g):  # (written in order: the strided side is the read)
+        for ii in range(i):
+            for g in range(num_g):
+                for oo in range(o):
+                    r1t[(h * i + ii) * num_g * o + g * o + oo] = r_all[(g * num_g + h) * oi
+                                                                       + oo * i + ii]
+    d1 = np.empty(num_g * oi, np.float32)
+    _gemm(False, False, num_g, oi, e2, self_term, P[w1:w1 + e2 * oi], d1, 0.0, s[0], s[1], s[2])
+    bias1 = np.empty(num_g * o, np.float32)
+    _gemm(False, False, num_g, o, num_e, bias, P[bias1_off:bias1_off + num_e * o], bias1, 0.0,
+          s[0], s[1], s[2])
+    sums1 = _block_sums(acts, bases, mlp_nl, sizes, b, i)
+    ctx = np.empty(b * num_g * o, np.float32)
+    for j in range(b):
+        ctx[j * num_g * o:(j + 1) * num_g * o] = bias1
+    _gemm(False, False, b, num_g * o, num_g * i, sums1, r1t, ctx, 1.0, s[0], s[1], s[2])
+    hidden = []
+    for g in range(num_g):
+        n_g = sizes[g]
+        h = np.empty(n_g * b * o, np.float32)
+        if n_g > 1:
+            emb = acts[bases[g] + mlp_nl[g]]
+            _gemm(False, True, n_g * b, o, i, emb, d1[g * oi:(g + 1) * oi], h, 0.0,
+                  s[0], s[1], s[2])
+        else:
+            h[:] = 0.0
+        for k in range(n_g):
+            for j in range(b):
+                for oo in range(o):
+                    h[(k * b + j) * o + oo] += ctx[j * num_g * o + g * o + oo]
+        _relu(h)
+        hidden.append(h)
+
+    # layer 2: the robot node only
+    w2, bias2_off, o2, i2 = conv_tab[1, 0], conv_tab[1, 1], conv_tab[1, 2], conv_tab[1, 3]
+    oi2 = o2 * i2
+    r_rob = np.empty(num_g * oi2, np.float32)
+    _gemm(False, False, num_g, oi2, e2, context, P[w2:w2 + e2 * oi2], r_rob, 0.0,
+          s[0], s[1], s[2])  # the first G rows of context are the robot's
+    r2t = np.empty(num_g * i2 * o2, np.float32)  # (G i2, o2)
+    for h in range(num_g):
+        for ii in range(i2):
+            for oo in range(o2):
+                r2t[(h * i2 + ii) * o2 + oo] = r_rob[h * oi2 + oo * i2 + ii]
+    bias2 = np.empty(o2, np.float32)
+    _gemm(False, False, 1, o2, num_e, bias, P[bias2_off:bias2_off + num_e * o2], bias2, 0.0,
+          s[0], s[1], s[2])
+    sums2 = np.empty(b * num_g * i2, np.float32)
+    for g in range(num_g):
+        _node_sum(hidden[g], sizes[g], b, i2, sums2, num_g * i2, g * i2)
+    robot = np.empty(b * o2, np.float32)
+    for j in range(b):
+        robot[j * o2:(j + 1) * o2] = bias2
+    _gemm(False, False, b, o2, num_g * i2, sums2, r2t, robot, 1.0, s[0], s[1], s[2])
+    _relu(robot)
+    bases[num_g] = len(acts)
+    acts.append(robot)
+    _mlp_forward(P, mlp_tab[num_g], mlp_nl[num_g], robot, b, False, acts, s)
+    return acts, bases, r1t, d1, sums1, hidden, r2t, sums2
+
+
+@njit(cache=True)
+def _node_sum(x, n_g, b, width, out, out_cols, col):
+    """out[j, col:col + width] = sum over the block's nodes k of x[k * B + j] (node-major x)."""
+    for j in range(b):
+        for c in range(width):
+            out[j * out_cols + col + c] = x[j * width + c]
+    for k in range(1, n_g):
+        for j in range(b):
+            for c in range(width):
+                out[j * out_cols + col + c] += x[(k * b + j) * width + c]
+
+
+@njit(cache=True)
+def _block_sums(acts, bases, mlp_nl, sizes, b, width):
+    num_g = sizes.size
+    out = np.empty(b * num_g * width, np.float32)
+    for g in range(num_g):
+        _node_sum(acts[bases[g] + mlp_nl[g]], sizes[g], b, width, out, num_g * width, g * width)
+    return out
+
+
+@njit(cache=True)
+def fused_value(X, P, mlp_tab, mlp_nl, conv_tab, num_e, sizes, context, self_term, bias):
+    """V(X) (B,) with the weights in the flat buffer P."""
+    s = (np.empty(8, np.int32), np.empty(2, np.float32), np.empty(2, np.uint8))
+    acts = _forward(X, P, mlp_tab, mlp_nl, conv_tab, num_e, sizes, context, self_term, bias,
+                    s)[0]
+    return acts[-1].copy()
+
+
+@njit(cache=True)
+def fused_step(X, y, P, Gr, mlp_tab, mlp_nl, conv_tab, num_e, sizes, context, self_term, bias,
+               multi_rows, vec):
+    """MSE(V(X), y): writes dL/dp for every parameter into Gr (same layout as P); returns the
+    loss. multi_rows: indices of the blocks with more than one node."""
+    s = (np.empty(8, np.int32), np.empty(2, np.float32), np.empty(2, np.uint8))
+    acts, bases, r1t, d1, sums1, hidden, r2t, sums2 = _forward(
+        X, P, mlp_tab, mlp_nl, conv_tab, num_e, sizes, context, self_term, bias, s)
+    b = X.shape[0]
+    num_g = sizes.size
+    e2 = 2 * num_e
+    value = acts[-1]
+    dv = np.empty(b, np.float32)
+    square = np.empty(b, np.float32)
+    for j in range(b):
+        diff = value[j] - y[j]
+        square[j] = diff * diff
+        dv[j] = diff * np.float32(2.0 / b)
+    loss = np.empty(1, np.float32)  # torch's mean: its float32 sum, then / B
+    _col_sums(square, b, 1, loss, vec)
+    loss[0] /= np.float32(b)
+
+    # head, then layer 2 (robot node)
+    head = num_g
+    d_robot = _mlp_backward(P, Gr, mlp_tab[head], mlp_nl[head], acts, bases[head], dv, b, False,
+                            True, s, vec)
+    _relu_grad(d_robot, acts[bases[head]])
+    w2, bias2_off, o2, i2 = conv_tab[1, 0], conv_tab[1, 1], conv_tab[1, 2], conv_tab[1, 3]
+    oi2 = o2 * i2
+    g_r2t = np.empty(num_g * i2 * o2, np.float32)
+    _gemm(True, False, num_g * i2, o2, b, sums2, d_robot, g_r2t, 0.0, s[0], s[1], s[2])
+    g_rob = np.empty(num_g * oi2, np.float32)
+    for h in range(num_g):
+        for oo in range(o2):
+            for ii in range(i2):
+                g_rob[h * oi2 + oo * i2 + ii] = g_r2t[(h * i2 + ii) * o2 + oo]
+    _gemm(True, False, e2, oi2, num_g, context, g_rob, Gr[w2:w2 + e2 * oi2], 0.0,
+          s[0], s[1], s[2])
+    d_rsum = np.empty(o2, np.float32)
+    _col_sums(d_robot, b, o2, d_rsum, vec)
+    for e in range(num_e):
+        for oo in range(o2):
+            Gr[bias2_off + e * o2 + oo] = bias[e] * d_rsum[oo]
+    d_sums2 = np.empty(b * num_g * i2, np.float32)
+    _gemm(False, True, b, num_g * i2, o2, d_robot, r2t, d_sums2, 0.0, s[0], s[1], s[2])
+
+    # layer 1: every node gets its block's share of d_sums2, through the ReLU
+    w1, bias1_off, o, i = conv_tab[0, 0], conv_tab[0, 1], conv_tab[0, 2], conv_tab[0, 3]
+    oi = o * i
+    d_out = []
+    d_ctx = np.empty(b * num_g * o, np.float32)
+    for g in range(num_g):
+        n_g = sizes[g]
+        d = np.empty(n_g * b * o, np.float32)
+        for k in range(n_g):
+            for j in range(b):
+                for c in range(o):
+                    d[(k * b + j) * o + c] = d_sums2[j * num_g * i2 + g * i2 + c]
+        _relu_grad(d, hidden[g])
+        _node_sum(d, n_g, b, o, d_ctx, num_g * o, g * o)
+        d_out.append(d)
+    g_r1t = np.empty(num_g * i * num_g * o, np.float32)
+    _gemm(True, False, num_g * i, num_g * o, b, sums1, d_ctx, g_r1t, 0.0, s[0], s[1], s[2])
+    g_all = np.empty(num_g * num_g * oi, np.float32)
+    for g in range(num_g):
+        for h in range(num_g):
+            for oo in range(o):
+                for ii in range(i):
+                    g_all[(g * num_g + h) * oi + oo * i + ii] = g_r1t[(h * i + ii) * num_g * o
+                                                                      + g * o + oo]
+    g_w1 = Gr[w1:w1 + e2 * oi]
+    _gemm(True, False, e2, oi, num_g * num_g, context, g_all, g_w1, 0.0, s[0], s[1], s[2])
+    m = multi_rows.size
+    if m > 0:
+        g_d1 = np.empty(m * oi, np.float32)
+        st = np.empty(m * e2, np.float32)
+        for r in range(m):
+            g = multi_rows[r]
+            _gemm(True, False, o, i, sizes[g] * b, d_out[g], acts[bases[g] + mlp_nl[g]],
+                  g_d1[r * oi:(r + 1) * oi], 0.0, s[0], s[1], s[2])
+            st[r * e2:(r + 1) * e2] = self_term[g * e2:(g + 1) * e2]
+        _gemm(True, False, e2, oi, m, st, g_d1, g_w1, 1.0, s[0], s[1], s[2])
+    d_csum = np.empty(num_g * o, np.float32)
+    _col_sums(d_ctx, b, num_g * o, d_csum, vec)
+    _gemm(True, False, num_e, o, num_g, bias, d_csum, Gr[bias1_off:bias1_off + num_e * o], 0.0,
+          s[0], s[1], s[2])
+    d_sums1 = np.empty(b * num_g * i, np.float32)
+    _gemm(False, True, b, num_g * i, num_g * o, d_ctx, r1t, d_sums1, 0.0, s[0], s[1], s[2])
+
+    # embeddings: the block's share of d_sums1, plus the self term's for multi-node blocks
+    for g in range(num_g):
+        n_g = sizes[g]
+        d = np.empty(n_g * b * i, np.float32)
+        if n_g > 1:
+            _gemm(False, False, n_g * b, i, o, d_out[g], d1[g * oi:(g + 1) * oi], d, 0.0,
+                  s[0], s[1], s[2])
+        else:
+            d[:] = 0.0
+        for k in range(n_g):
+            for j in range(b):
+                for c in range(i):
+                    d[(k * b + j) * i + c] += d_sums1[j * num_g * i + g * i + c]
+        _mlp_backward(P, Gr, mlp_tab[g], mlp_nl[g], acts, bases[g], d, n_g * b, True, False, s,
+                      vec)
+    return loss[0]
+
+
+class FusedRelational:
+    """The compiled step for one RelationalValueNet whose parameters are views into `flat`
+    (herdrl.updates.flatten_parameters, conv rel_weight then root_weight adjacent); `spans`
+    maps parameter name -> (offset, size). step(states, targets) writes flat.grad, returns the
+    loss; value(states) is V."""
+
+    def __init__(self, model, flat: torch.Tensor, spans: dict):
+        if not _HAVE_SGEMM:
+            raise ValueError("this torch build exports no BLAS sgemm_; use backward='kernel'")
+        self.model = model
+        self.multi = model.variant == "multi"
+        self.P = flat.detach().numpy()
+        self.G = flat.grad.numpy()
+        nets = ["w_r", "w_h"] + (["w_o"] if self.multi else []) + ["value_net"]
+        depth = max(sum(isinstance(m, torch.nn.Linear) for m in getattr(model, n)) for n in nets)
+        self.mlp_tab = np.zeros((len(nets), depth, 4), np.int64)
+        self.mlp_nl = np.zeros(len(nets), np.int64)
+        for k, net in enumerate(nets):
+            layers = [(j, m) for j, m in enumerate(getattr(model, net))
+                      if isinstance(m, torch.nn.Linear)]
+            self.mlp_nl[k] = len(layers)
+            for layer, (j, m) in enumerate(layers):
+                self.mlp_tab[k, layer] = (spans[f"{net}.{j}.weight"][0],
+                                          spans[f"{net}.{j}.bias"][0], m.out_features,
+                                          m.in_features)
+        self.conv_tab = np.zeros((2, 4), np.int64)
+        for k, name in enumerate(("conv1", "conv2")):
+            conv = getattr(model, name)
+            e, o, i = conv.rel_weight.shape
+            w, r = spans[f"{name}.rel_weight"][0], spans[f"{name}.root_weight"][0]
+            if r != w + e * o * i:
+                raise ValueError(f"{name}.root_weight must follow rel_weight in the flat buffer")
+            self.conv_tab[k] = (w, spans[f"{name}.rel_bias"][0], o, i)
+        self.num_e = int(model.conv1.rel_weight.shape[0])
+        self._plans: dict = {}
+
+    def _plan(self, humans: int):
+        if humans not in self._plans:
+            p = self.model.plan(humans, "cpu")
+            self._plans[humans] = (
+                np.array(p.sizes, np.int64), p.context.numpy().ravel().copy(),
+                p.self_term.numpy().ravel().copy(), p.bias.numpy().ravel().copy(),
+                np.array([g for g, n in enumerate(p.sizes) if n > 1], np.int64))
+        return self._plans[humans]
+
+    def _args(self, states: torch.Tensor):
+        model = self.model
+        _, n = check_rows(states, model.input_dim, model.name,
+                          model.humans + model.other_robots if self.multi else None)
+        sizes, context, self_term, bias, multi_rows = self._plan(
+            model.humans if self.multi else n)
+        x = states.detach().contiguous().numpy()
+        return x, sizes, context, self_term, bias, multi_rows
+
+    def step(self, states: torch.Tensor, targets: torch.Tensor) -> float:
+        x, sizes, context, self_term, bias, multi_rows = self._args(states)
+        y = targets.detach().contiguous().numpy()
+        return fused_step(x, y, self.P, self.G, self.mlp_tab, self.mlp_nl, self.conv_tab,
+                          self.num_e, sizes, context, self_term, bias, multi_rows, VEC)
+
+    def value(self, states: torch.Tensor) -> torch.Tensor:
+        x, sizes, context, self_term, bias, _ = self._args(states)
+        if x.shape[0] == 0:
+            return torch.zeros(0)
+        return torch.from_numpy(fused_value(x, self.P, self.mlp_tab, self.mlp_nl,
+                                            self.conv_tab, self.num_e, sizes, context,
+                                            self_term, bias))
