@@ -93,9 +93,12 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--val-workers", type=int, choices=(0, 1), default=1,
                     help="1: validate in a second process beside training (same results); "
                          "0: in the training process")
-    tr.add_argument("--backward", choices=("auto", "autograd", "kernel"), default="auto",
-                    help="learning step: the hand-written backward of HeR/HoR-DRL ('kernel', "
-                         "what 'auto' picks for them) or torch autograd (herdrl/updates.py)")
+    tr.add_argument("--backward", choices=("auto", "fused", "kernel", "autograd"),
+                    default="auto",
+                    help="learning step (herdrl/updates.py): for HeR/HoR-DRL 'fused' (one "
+                         "compiled call; what 'auto' picks where torch exports BLAS sgemm_) or "
+                         "'kernel' (the same maths as torch ops, bitwise equal); or torch "
+                         "autograd")
     tr.add_argument("--profile", choices=PROFILES, default="paper")
     tr.add_argument("--humans-after-goal", choices=HUMANS_AFTER_GOAL_CHOICES,
                     default=EnvConfig.humans_after_goal)

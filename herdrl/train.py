@@ -104,7 +104,7 @@ class TrainConfig:
     log_every: int = 100
     checkpoint_every: int = 100
     mask_terminal: bool = True
-    backward: str = "auto"  # herdrl.updates: "kernel" for HeR/HoR-DRL under "auto"
+    backward: str = "auto"  # herdrl.updates: "fused" (else "kernel") for HeR/HoR under "auto"
     val_workers: int = 1  # validate in a second process (0: in this one); same results
     threads: int = 1
     env: EnvConfig = field(default_factory=EnvConfig)

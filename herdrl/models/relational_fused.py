@@ -335,7 +335,7 @@ def _block_sums(acts, bases, mlp_nl, sizes, b, width):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def fused_value(X, P, mlp_tab, mlp_nl, conv_tab, num_e, sizes, context, self_term, bias):
     """V(X) (B,) with the weights in the flat buffer P."""
     s = (np.empty(8, np.int32), np.empty(2, np.float32), np.empty(2, np.uint8))
@@ -344,7 +344,7 @@ def fused_value(X, P, mlp_tab, mlp_nl, conv_tab, num_e, sizes, context, self_ter
     return acts[-1].copy()
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def fused_step(X, y, P, Gr, mlp_tab, mlp_nl, conv_tab, num_e, sizes, context, self_term, bias,
                multi_rows, vec):
     """MSE(V(X), y): writes dL/dp for every parameter into Gr (same layout as P); returns the
