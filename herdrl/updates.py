@@ -15,7 +15,7 @@ import torch
 from torch import nn
 
 from herdrl.models.graph_conv import RelationalValueNet
-from herdrl.models.relational_fused import FusedRelational, fused_available
+from herdrl.models.relational_fused import FusedRelational, fused_available, parameter_order
 from herdrl.models.relational_kernel import RelationalKernel
 
 BACKWARDS = ("auto", "autograd", "kernel", "fused")
@@ -61,16 +61,12 @@ class KernelUpdate:
             raise ValueError(f"the hand-written backward exists for HeR-DRL / HoR-DRL only, "
                              f"not {type(model).__name__}; use backward='autograd'")
         self.model = model
-        names = [n for n, _ in model.named_parameters()]
-        convs = ("conv1", "conv2")
-        order = [n for n in names if not n.startswith(convs)]
-        for c in convs:  # rel_weight then root_weight: together they are one (2E, o*i) matrix
-            order += [f"{c}.rel_weight", f"{c}.root_weight", f"{c}.rel_bias"]
-        self.flat, spans = flatten_parameters(model, order)
+        # rel_weight then root_weight of each conv: together one (2E, o*i) matrix
+        self.flat, spans = flatten_parameters(model, parameter_order(model))
         params = dict(model.named_parameters())
         grads = {n: self.flat.grad[o:o + s].view_as(params[n]) for n, (o, s) in spans.items()}
         stacked = {}
-        for c in convs:
+        for c in ("conv1", "conv2"):
             e, out, inp = params[f"{c}.rel_weight"].shape
             start = spans[f"{c}.rel_weight"][0]
             span = slice(start, start + 2 * e * out * inp)
@@ -110,7 +106,7 @@ class FusedUpdate(KernelUpdate):
 
     def __init__(self, model: RelationalValueNet, lr: float):
         super().__init__(model, lr)
-        self.fused = FusedRelational(model, self.flat, self.spans)
+        self.fused = FusedRelational(model, self.spans, self.flat)
 
     @torch.no_grad()
     def step(self, states: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:

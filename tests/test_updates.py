@@ -1,15 +1,23 @@
 """The hand-written HeR/HoR-DRL backward (herdrl.models.relational_kernel, herdrl.updates)
-against torch autograd on the layer-by-layer reference form of the same network."""
+against torch autograd on the layer-by-layer reference form of the same network, and the fused
+compiled step (herdrl.models.relational_fused) against the torch kernel, bit for bit."""
 from __future__ import annotations
 
 import copy
 
+import numpy as np
 import pytest
 import torch
 
 from herdrl.models import build_model
+from herdrl.models import relational_fused
 from herdrl.models.relational_kernel import RelationalKernel
-from herdrl.updates import AutogradUpdate, KernelUpdate, flatten_parameters, make_update
+from herdrl.updates import (AutogradUpdate, FusedUpdate, KernelUpdate, flatten_parameters,
+                            make_update)
+
+needs_sgemm = pytest.mark.skipif(not relational_fused.fused_available(),
+                                 reason="this torch build exports no BLAS sgemm_ (the fused "
+                                        "step is for x86-64 Linux wheels)")
 
 # (method, variant, humans, other robots): both graphs, both layouts, the nocate rows, a
 # one-node "other robots" block, a single human, and more agents than the paper's scenarios
@@ -112,7 +120,9 @@ def test_flattened_parameters_are_the_models_own():
 
 def test_make_update_picks_and_refuses():
     sarl = build_model("lm-sarl", "multi", 5, 2)
-    assert isinstance(make_update(build_model("hor-drl", "multi", 5, 2), 1e-3), KernelUpdate)
+    fastest = FusedUpdate if relational_fused.fused_available() else KernelUpdate
+    assert type(make_update(build_model("hor-drl", "multi", 5, 2), 1e-3)) is fastest
+    assert type(make_update(build_model("her-drl", "multi", 5, 2), 1e-3, "kernel")) is KernelUpdate
     assert isinstance(make_update(sarl, 1e-3), AutogradUpdate)
     assert isinstance(make_update(build_model("her-drl", "multi", 5, 2), 1e-3, "autograd"),
                       AutogradUpdate)
@@ -130,3 +140,102 @@ def test_backward_without_gradient_buffers_is_refused():
         value, saved = kernel.forward(x, keep=True)
         with pytest.raises(ValueError, match="needs `grads` and `stacked`"):
             kernel.backward(saved, value - y)
+
+
+# ---------------------------------------------------------------- the fused step
+@needs_sgemm
+@pytest.mark.parametrize("method,variant,humans,others", CASES + [("hor-drl", "single", 20, 0)])
+@pytest.mark.parametrize("b", [100, 37, 1])
+def test_fused_step_is_bitwise_the_torch_kernel(method, variant, humans, others, b):
+    """Same loss, same gradient bits, same V: the fused call is the kernel's maths and order
+    (the same sgemm_ calls; biases summed in torch's order), so training does not change."""
+    torch.manual_seed(0)
+    model = build_model(method, variant, humans, others)
+    kernel, fused = KernelUpdate(model, 1e-3), FusedUpdate(copy.deepcopy(model), 1e-3)
+    x, y = batch(model, b=b)
+    with torch.no_grad():
+        value, saved = kernel.kernel.forward(x, keep=True)
+        diff = value - y
+        kernel.kernel.backward(saved, diff * (2.0 / diff.numel()))
+    fused.flat.grad.fill_(float("nan"))  # every gradient must be written
+    loss = fused.fused.step(x, y)
+    assert loss == diff.square().mean().item()
+    for name, (offset, size) in kernel.spans.items():
+        assert torch.equal(fused.flat.grad[offset:offset + size],
+                           kernel.flat.grad[offset:offset + size]), name
+    assert torch.equal(fused.fused.value(x), value)
+    with torch.no_grad():  # what acting and validation call: the compiled forward
+        assert torch.equal(model(x), value)
+
+
+@needs_sgemm
+@pytest.mark.parametrize("method,variant,humans,others", [("her-drl", "multi", 5, 2),
+                                                          ("her-drl", "single", 20, 0)])
+def test_inference_goes_through_the_compiled_forward_and_tracks_the_weights(
+        method, variant, humans, others, monkeypatch):
+    torch.manual_seed(0)
+    model = build_model(method, variant, humans, others)
+    x, _ = batch(model, b=1296)
+    calls = []
+    real = relational_fused.inference_value
+    monkeypatch.setattr(relational_fused, "inference_value",
+                        lambda m, s: calls.append(len(s)) or real(m, s))
+    with torch.no_grad():
+        before = model(x)
+        assert torch.equal(before, RelationalKernel(model).forward(x))
+        model.value_net[0].bias.add_(0.5)  # the packed weights are the current ones
+        after = model(x)
+        assert torch.equal(after, RelationalKernel(model).forward(x))
+        assert not torch.equal(before, after)
+    assert calls == [1296, 1296]
+    out = model(x)  # gradients on: the torch kernel, differentiable
+    assert out.requires_grad and calls == [1296, 1296]
+
+
+@needs_sgemm
+def test_fused_adam_steps_equal_the_kernels():
+    torch.manual_seed(0)
+    model = build_model("her-drl", "multi", 5, 2)
+    kernel, fused = KernelUpdate(model, 1e-3), FusedUpdate(copy.deepcopy(model), 1e-3)
+    for k in range(5):
+        x, y = batch(model, seed=20 + k)
+        assert torch.equal(kernel.step(x, y), fused.step(x, y))
+    assert torch.equal(kernel.flat, fused.flat)
+    assert not torch.equal(kernel.flat, KernelUpdate(build_model("her-drl", "multi", 5, 2),
+                                                     1e-3).flat)
+
+
+@pytest.mark.parametrize("rows", [1, 5, 15, 16, 17, 99, 100, 255, 256, 257, 700, 4100])
+@pytest.mark.parametrize("cols", [1, 3, 4, 7, 8, 32, 33, 64, 96, 150])
+def test_column_sums_follow_torchs_order(rows, cols):
+    g = torch.Generator().manual_seed(rows * 1000 + cols)
+    d = torch.randn(rows, cols, generator=g) * torch.rand(rows, 1, generator=g) * 10
+    out = np.full(cols, np.nan, np.float32)
+    relational_fused._col_sums(d.numpy().ravel(), rows, cols, out, relational_fused.VEC)
+    assert np.array_equal(out, d.sum(0).numpy())
+    naive = d.numpy().sum(0, dtype=np.float64).astype(np.float32)  # and they are sums
+    assert np.allclose(out, naive, rtol=1e-5, atol=1e-4)
+
+
+def test_without_sgemm_the_fused_step_is_refused_and_auto_keeps_the_kernel(monkeypatch):
+    monkeypatch.setattr(relational_fused, "_HAVE_SGEMM", False)
+    model = build_model("her-drl", "multi", 5, 2)
+    assert type(make_update(model, 1e-3)) is KernelUpdate
+    with pytest.raises(ValueError, match="exports no BLAS sgemm_"):
+        make_update(build_model("her-drl", "multi", 5, 2), 1e-3, "fused")
+
+
+@needs_sgemm
+def test_fused_step_checks_its_input():
+    fused = FusedUpdate(build_model("her-drl", "multi", 5, 2), 1e-3)
+    with pytest.raises(ValueError, match="exactly 7 agents"):
+        fused.step(torch.zeros(4, 6, 14), torch.zeros(4))
+    with pytest.raises(ValueError, match=r"rows of shape \(B, N, 14\)"):
+        fused.step(torch.zeros(4, 7, 13), torch.zeros(4))
+    with pytest.raises(ValueError, match="expects float32 rows"):
+        fused.step(torch.zeros(4, 7, 14, dtype=torch.float64), torch.zeros(4))
+    with pytest.raises(ValueError, match=r"targets must be float32 of shape \(4,\)"):
+        fused.step(torch.zeros(4, 7, 14), torch.zeros(5))
+    with pytest.raises(ValueError, match="at least one sample"):
+        fused.step(torch.zeros(0, 7, 14), torch.zeros(0))
+    assert fused.fused.value(torch.zeros(0, 7, 14)).shape == (0,)

@@ -29,7 +29,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from herdrl.graphs import DenseGraph
-from herdrl.models import relational_kernel
+from herdrl.models import relational_fused, relational_kernel
 from herdrl.models.common import SELF_DIM, check_rows, mlp
 
 
@@ -195,5 +195,8 @@ class RelationalValueNet(nn.Module):
         return F.relu(self.conv2(hidden, plan, robot_only=True))
 
     def forward(self, states: torch.Tensor) -> torch.Tensor:
-        """The same maths as value_net(robot_feature(states)), as few 2-D matmuls."""
+        """The same maths as value_net(robot_feature(states)), as few 2-D matmuls: torch ops
+        when gradients are on, else one compiled call (relational_fused, bitwise the same V)."""
+        if not torch.is_grad_enabled() and relational_fused.fused_available():
+            return relational_fused.inference_value(self, states)
         return relational_kernel.RelationalKernel(self).forward(states)

@@ -90,6 +90,21 @@ def _relu_grad(d, out):
 VEC = 8  # floats per vector in those kernels (AVX2 width; also on AVX-512 machines, measured)
 
 
+# Loops over zero-based views: an index from range() needs no negative-index wraparound, so
+# numba's LLVM vectorises them (with computed offsets it did not: 4x slower).
+@njit(cache=True)
+def _add_into(a, b):
+    """a += b (same length)."""
+    for c in range(a.size):
+        a[c] += b[c]
+
+
+@njit(cache=True)
+def _copy_into(a, b):
+    for c in range(a.size):
+        a[c] = b[c]
+
+
 @njit(cache=True)
 def _ceil_log2(x):
     if x <= 2:
@@ -109,29 +124,25 @@ def _cascade(d, cols, c0, c1, row0, row_step, size, out):
     step = 1 << power
     mask = step - 1
     acc = np.zeros((4, w), np.float32)
+    first = acc[0]
     i = 0
     while i + step <= size:
         for _ in range(step):
             base = (row0 + i * row_step) * cols + c0
-            for c in range(w):
-                acc[0, c] += d[base + c]
+            _add_into(first, d[base:base + w])
             i += 1
         for j in range(1, 4):
-            for c in range(w):
-                acc[j, c] += acc[j - 1, c]
-                acc[j - 1, c] = 0.0
+            _add_into(acc[j], acc[j - 1])
+            acc[j - 1][:] = 0.0
             if (i & (mask << (j * power))) != 0:
                 break
     while i < size:
         base = (row0 + i * row_step) * cols + c0
-        for c in range(w):
-            acc[0, c] += d[base + c]
+        _add_into(first, d[base:base + w])
         i += 1
-    for c in range(w):
-        total = acc[0, c]
-        for j in range(1, 4):
-            total += acc[j, c]
-        out[c] = total
+    for j in range(1, 4):
+        _add_into(first, acc[j])
+    _copy_into(out, first)
 
 
 @njit(cache=True)
@@ -142,14 +153,12 @@ def _row_sum(d, cols, c0, c1, rows, out):
     part = np.empty((4, w), np.float32)
     for k in range(4):
         _cascade(d, cols, c0, c1, k, 4, n4, part[k])
+    first = part[0]
     for r in range(4 * n4, rows):
-        for c in range(w):
-            part[0, c] += d[r * cols + c0 + c]
-    for c in range(w):
-        total = part[0, c]
-        for k in range(1, 4):
-            total += part[k, c]
-        out[c] = total
+        _add_into(first, d[r * cols + c0:r * cols + c0 + w])
+    for k in range(1, 4):
+        _add_into(first, part[k])
+    _copy_into(out, first)
 
 
 @njit(cache=True)
@@ -188,9 +197,9 @@ def _mlp_forward(P, tab, nl, x, rows, relu_last, acts, s):
     for layer in range(nl):
         w, b, out, inp = tab[layer, 0], tab[layer, 1], tab[layer, 2], tab[layer, 3]
         y = np.empty(rows * out, np.float32)
+        bias = P[b:b + out]
         for r in range(rows):  # bias first, then y += x W^T (torch's addmm)
-            for c in range(out):
-                y[r * out + c] = P[b + c]
+            _copy_into(y[r * out:(r + 1) * out], bias)
         _gemm(False, True, rows, out, inp, x, P[w:w + out * inp], y, 1.0, s[0], s[1], s[2])
         if relu_last or layer < nl - 1:
             _relu(y)
@@ -232,16 +241,14 @@ def _forward(X, P, mlp_tab, mlp_nl, conv_tab, num_e, sizes, context, self_term, 
         if g == 0:
             inp = np.empty(b * SELF_DIM, np.float32)
             for j in range(b):
-                for c in range(SELF_DIM):
-                    inp[j * SELF_DIM + c] = X[j, 0, c]
+                _copy_into(inp[j * SELF_DIM:(j + 1) * SELF_DIM], X[j, 0, :SELF_DIM])
         else:
             width = d_in - SELF_DIM
             inp = np.empty(n_g * b * width, np.float32)
             for k in range(n_g):  # node-major: row k * B + j is node k of sample j
                 for j in range(b):
                     r = (k * b + j) * width
-                    for c in range(width):
-                        inp[r + c] = X[j, start + k, SELF_DIM + c]
+                    _copy_into(inp[r:r + width], X[j, start + k, SELF_DIM:])
             start += n_g
         acts.append(inp)
         _mlp_forward(P, mlp_tab[g], mlp_nl[g], inp, n_g * b, True, acts, s)
@@ -267,7 +274,7 @@ def _forward(X, P, mlp_tab, mlp_nl, conv_tab, num_e, sizes, context, self_term, 
     sums1 = _block_sums(acts, bases, mlp_nl, sizes, b, i)
     ctx = np.empty(b * num_g * o, np.float32)
     for j in range(b):
-        ctx[j * num_g * o:(j + 1) * num_g * o] = bias1
+        _copy_into(ctx[j * num_g * o:(j + 1) * num_g * o], bias1)
     _gemm(False, False, b, num_g * o, num_g * i, sums1, r1t, ctx, 1.0, s[0], s[1], s[2])
     hidden = []
     for g in range(num_g):
@@ -281,8 +288,8 @@ def _forward(X, P, mlp_tab, mlp_nl, conv_tab, num_e, sizes, context, self_term, 
             h[:] = 0.0
         for k in range(n_g):
             for j in range(b):
-                for oo in range(o):
-                    h[(k * b + j) * o + oo] += ctx[j * num_g * o + g * o + oo]
+                _add_into(h[(k * b + j) * o:(k * b + j + 1) * o],
+                          ctx[j * num_g * o + g * o:j * num_g * o + (g + 1) * o])
         _relu(h)
         hidden.append(h)
 
@@ -305,7 +312,7 @@ def _forward(X, P, mlp_tab, mlp_nl, conv_tab, num_e, sizes, context, self_term, 
         _node_sum(hidden[g], sizes[g], b, i2, sums2, num_g * i2, g * i2)
     robot = np.empty(b * o2, np.float32)
     for j in range(b):
-        robot[j * o2:(j + 1) * o2] = bias2
+        _copy_into(robot[j * o2:(j + 1) * o2], bias2)
     _gemm(False, False, b, o2, num_g * i2, sums2, r2t, robot, 1.0, s[0], s[1], s[2])
     _relu(robot)
     bases[num_g] = len(acts)
@@ -316,14 +323,22 @@ def _forward(X, P, mlp_tab, mlp_nl, conv_tab, num_e, sizes, context, self_term, 
 
 @njit(cache=True)
 def _node_sum(x, n_g, b, width, out, out_cols, col):
-    """out[j, col:col + width] = sum over the block's nodes k of x[k * B + j] (node-major x)."""
+    """out[j, col:col + width] = sum over the block's nodes k of x[k * B + j] (node-major x):
+    torch's x.view(n_g, B * width).sum(0), which adds up to 16 rows in order."""
+    if n_g > 16:
+        sums = np.empty(b * width, np.float32)
+        _col_sums(x, n_g, b * width, sums, VEC)
+        for j in range(b):
+            _copy_into(out[j * out_cols + col:j * out_cols + col + width],
+                       sums[j * width:(j + 1) * width])
+        return
     for j in range(b):
-        for c in range(width):
-            out[j * out_cols + col + c] = x[j * width + c]
+        _copy_into(out[j * out_cols + col:j * out_cols + col + width],
+                   x[j * width:(j + 1) * width])
     for k in range(1, n_g):
         for j in range(b):
-            for c in range(width):
-                out[j * out_cols + col + c] += x[(k * b + j) * width + c]
+            _add_into(out[j * out_cols + col:j * out_cols + col + width],
+                      x[(k * b + j) * width:(k * b + j + 1) * width])
 
 
 @njit(cache=True)
@@ -400,8 +415,8 @@ def fused_step(X, y, P, Gr, mlp_tab, mlp_nl, conv_tab, num_e, sizes, context, se
         d = np.empty(n_g * b * o, np.float32)
         for k in range(n_g):
             for j in range(b):
-                for c in range(o):
-                    d[(k * b + j) * o + c] = d_sums2[j * num_g * i2 + g * i2 + c]
+                _copy_into(d[(k * b + j) * o:(k * b + j + 1) * o],
+                           d_sums2[j * num_g * i2 + g * i2:j * num_g * i2 + (g + 1) * i2])
         _relu_grad(d, hidden[g])
         _node_sum(d, n_g, b, o, d_ctx, num_g * o, g * o)
         d_out.append(d)
@@ -444,26 +459,50 @@ def fused_step(X, y, P, Gr, mlp_tab, mlp_nl, conv_tab, num_e, sizes, context, se
             d[:] = 0.0
         for k in range(n_g):
             for j in range(b):
-                for c in range(i):
-                    d[(k * b + j) * i + c] += d_sums1[j * num_g * i + g * i + c]
+                _add_into(d[(k * b + j) * i:(k * b + j + 1) * i],
+                          d_sums1[j * num_g * i + g * i:j * num_g * i + (g + 1) * i])
         _mlp_backward(P, Gr, mlp_tab[g], mlp_nl[g], acts, bases[g], d, n_g * b, True, False, s,
                       vec)
     return loss[0]
 
 
-class FusedRelational:
-    """The compiled step for one RelationalValueNet whose parameters are views into `flat`
-    (herdrl.updates.flatten_parameters, conv rel_weight then root_weight adjacent); `spans`
-    maps parameter name -> (offset, size). step(states, targets) writes flat.grad, returns the
-    loss; value(states) is V."""
+def parameter_order(model) -> list[str]:
+    """The flat-buffer layout the compiled code reads: the parameters in module order, except
+    that each conv's rel_weight, root_weight (adjacent: together one (2E, out * in) matrix) and
+    rel_bias come last."""
+    names = [n for n, _ in model.named_parameters()]
+    convs = ("conv1", "conv2")
+    order = [n for n in names if not n.startswith(convs)]
+    for c in convs:
+        order += [f"{c}.rel_weight", f"{c}.root_weight", f"{c}.rel_bias"]
+    return order
 
-    def __init__(self, model, flat: torch.Tensor, spans: dict):
+
+def parameter_spans(model) -> dict:
+    """name -> (offset, size) in the layout of `parameter_order`."""
+    params = dict(model.named_parameters())
+    spans, offset = {}, 0
+    for name in parameter_order(model):
+        spans[name] = (offset, params[name].numel())
+        offset += params[name].numel()
+    return spans
+
+
+class FusedRelational:
+    """The compiled forward / step of one RelationalValueNet, for weights laid out as
+    `parameter_spans` says (name -> (offset, size) in one flat float32 buffer).
+
+    flat: a buffer the model's parameters are views into (herdrl.updates.FusedUpdate), whose
+    .grad receives the step's gradients; without it, `value(states, P)` takes the weights as
+    an argument (`inference_value` packs them per call)."""
+
+    def __init__(self, model, spans: dict, flat: torch.Tensor | None = None):
         if not _HAVE_SGEMM:
             raise ValueError("this torch build exports no BLAS sgemm_; use backward='kernel'")
         self.model = model
         self.multi = model.variant == "multi"
-        self.P = flat.detach().numpy()
-        self.G = flat.grad.numpy()
+        self.P = flat.detach().numpy() if flat is not None else None
+        self.G = flat.grad.numpy() if flat is not None and flat.grad is not None else None
         nets = ["w_r", "w_h"] + (["w_o"] if self.multi else []) + ["value_net"]
         depth = max(sum(isinstance(m, torch.nn.Linear) for m in getattr(model, n)) for n in nets)
         self.mlp_tab = np.zeros((len(nets), depth, 4), np.int64)
@@ -500,21 +539,42 @@ class FusedRelational:
         model = self.model
         _, n = check_rows(states, model.input_dim, model.name,
                           model.humans + model.other_robots if self.multi else None)
+        if states.dtype != torch.float32:  # the compiled code reads float32 buffers
+            raise ValueError(f"{model.name} (fused) expects float32 rows, got {states.dtype}")
         sizes, context, self_term, bias, multi_rows = self._plan(
             model.humans if self.multi else n)
         x = states.detach().contiguous().numpy()
         return x, sizes, context, self_term, bias, multi_rows
 
     def step(self, states: torch.Tensor, targets: torch.Tensor) -> float:
+        if self.G is None:
+            raise ValueError("FusedRelational.step needs a flat buffer with a .grad")
         x, sizes, context, self_term, bias, multi_rows = self._args(states)
+        if targets.shape != (x.shape[0],) or targets.dtype != torch.float32:
+            raise ValueError(f"targets must be float32 of shape ({x.shape[0]},), got "
+                             f"{targets.dtype} {tuple(targets.shape)}")
+        if x.shape[0] == 0:
+            raise ValueError("a learning step needs at least one sample")
         y = targets.detach().contiguous().numpy()
         return fused_step(x, y, self.P, self.G, self.mlp_tab, self.mlp_nl, self.conv_tab,
                           self.num_e, sizes, context, self_term, bias, multi_rows, VEC)
 
-    def value(self, states: torch.Tensor) -> torch.Tensor:
+    def value(self, states: torch.Tensor, P: np.ndarray | None = None) -> torch.Tensor:
+        """V(states) (B,) with the weights P (default: the bound flat buffer)."""
+        P = self.P if P is None else P
         x, sizes, context, self_term, bias, _ = self._args(states)
         if x.shape[0] == 0:
             return torch.zeros(0)
-        return torch.from_numpy(fused_value(x, self.P, self.mlp_tab, self.mlp_nl,
-                                            self.conv_tab, self.num_e, sizes, context,
-                                            self_term, bias))
+        return torch.from_numpy(fused_value(x, P, self.mlp_tab, self.mlp_nl, self.conv_tab,
+                                            self.num_e, sizes, context, self_term, bias))
+
+
+def inference_value(model, states: torch.Tensor) -> torch.Tensor:
+    """V(states) of any RelationalValueNet through the compiled forward: its weights are packed
+    into the flat layout on every call (a copy of ~70k floats, so no cache can go stale)."""
+    layout = model.__dict__.get("_fused_layout")
+    if layout is None:
+        layout = model.__dict__["_fused_layout"] = FusedRelational(model, parameter_spans(model))
+    params = dict(model.named_parameters())
+    flat = torch.cat([params[n].detach().reshape(-1) for n in parameter_order(model)])
+    return layout.value(states, flat.numpy())
