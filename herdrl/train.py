@@ -24,7 +24,8 @@ Inferred choices (the authors released no trainer; spec §6 lists what is unknow
    for the mask; `TrainConfig.mask_terminal` switches it.
 2. Loss = mean squared error over the minibatch (nn.MSELoss), Adam(lr 1e-3), no gradient
    clipping, no weight decay. (How the step is computed is not a choice of the method:
-   herdrl/updates.py uses a hand-written backward for HeR/HoR-DRL, checked against autograd.)
+   herdrl/updates.py uses a hand-written backward for HeR/HoR-DRL, checked against autograd,
+   and by default runs it as one compiled call that gives the same bits.)
 3. Minibatches are drawn uniformly with replacement from the buffer (the authors' DataLoader
    shuffles without replacement; with thousands of samples the two are indistinguishable). While
    the buffer holds fewer than 100 transitions, a minibatch is the whole buffer.

@@ -93,7 +93,7 @@ class KernelUpdate:
             return
         group = self.optimizer.param_groups[0]
         state["step"].add_(1)
-        torch._fused_adam_([self.flat], [self.flat.grad], [state["exp_avg"]],
+        torch._fused_adam_([self.flat.data], [self.flat.grad], [state["exp_avg"]],
                            [state["exp_avg_sq"]], [], [state["step"]], amsgrad=False,
                            lr=group["lr"], beta1=group["betas"][0], beta2=group["betas"][1],
                            weight_decay=group["weight_decay"], eps=group["eps"],
@@ -108,9 +108,8 @@ class FusedUpdate(KernelUpdate):
         super().__init__(model, lr)
         self.fused = FusedRelational(model, self.spans, self.flat)
 
-    @torch.no_grad()
     def step(self, states: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
-        loss = self.fused.step(states, targets)
+        loss = self.fused.step(states, targets)  # no autograd anywhere: no no_grad() needed
         self._adam()
         return torch.tensor(loss)
 

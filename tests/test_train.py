@@ -17,6 +17,7 @@ from torch import nn
 
 from herdrl import cli
 from herdrl.config import EnvConfig
+from herdrl.models import relational_fused
 from herdrl.scenarios import case_seed
 from herdrl.train import ReplayBuffer, TrainConfig, Trainer
 
@@ -181,6 +182,22 @@ def test_validation_in_a_second_process_changes_nothing(tmp_path):
     assert all(torch.equal(pa["state_dict"][k], pb["state_dict"][k]) for k in pa["state_dict"])
 
 
+@pytest.mark.skipif(not relational_fused.fused_available(),
+                    reason="this torch build exports no BLAS sgemm_ (no fused step)")
+def test_the_fused_step_trains_exactly_like_the_torch_kernel(tmp_path):
+    """Same bits per step, so the same run: logs, validations and best.pt weights."""
+    a, b = tmp_path / "kernel", tmp_path / "fused"
+    Trainer(tiny(backward="kernel", val_workers=0), a, progress=False).run()
+    trainer = Trainer(tiny(backward="fused", val_workers=0), b, progress=False)
+    assert type(trainer.learner).__name__ == "FusedUpdate"
+    trainer.run()
+    assert log_rows(a) == log_rows(b)
+    assert log_rows(a, "val_log.csv") == log_rows(b, "val_log.csv")
+    pa = torch.load(a / "best.pt", weights_only=True)["state_dict"]
+    pb = torch.load(b / "best.pt", weights_only=True)["state_dict"]
+    assert all(torch.equal(pa[k], pb[k]) for k in pa)
+
+
 def test_a_checkpoint_keeps_validations_still_running(tmp_path):
     """A last.pt written while validations are still running holds their weights; resuming
     from it records them exactly as an uninterrupted run does."""
@@ -212,6 +229,7 @@ def test_a_checkpoint_keeps_validations_still_running(tmp_path):
 _CHILD = """
 import json, sys
 from herdrl.config import EnvConfig
+from herdrl.models import relational_fused
 from herdrl.train import TrainConfig, Trainer
 kw = json.loads(sys.argv[1]); kw["env"] = EnvConfig()
 Trainer(TrainConfig(**kw), sys.argv[2], progress=False).run()

@@ -1,15 +1,19 @@
-"""One HeR/HoR-DRL learning step (forward, loss, backward) as one compiled call.
+"""HeR/HoR-DRL as compiled code: one learning step (forward, loss, backward) or one forward
+per call, bitwise the torch version.
 
 The maths and the node-major block layout are those of `relational_kernel.py` (read that first;
 its docstring gives the equations). Here every matrix product is one call of BLAS `sgemm_`, the
 MKL routine inside libtorch that torch.mm itself calls for float32, and the elementwise work
 (biases, ReLUs, node sums, the weight permutations) is numba loops. An update is then one Python
 call instead of ~160 torch operations, whose dispatch was most of its time (benchmarks/
-update_speed.py measures the three implementations side by side).
+update_speed.py measures the three implementations side by side). The sums follow torch's
+order (see `_col_sums`), so losses, gradients and values are the torch kernel's to the bit and
+a training run gives the same log whichever implementation it uses.
 
+Users: `herdrl.updates.FusedUpdate` (training) and `RelationalValueNet.forward` without
+gradients (acting, validation, TD targets, evaluation), through `inference_value`.
 `fused_available()` says whether this torch build exports `sgemm_` (x86-64 Linux wheels, MKL);
-elsewhere `herdrl.updates.make_update` keeps the torch kernel. tests/test_updates.py checks every
-gradient against autograd.
+elsewhere both fall back to the torch kernel. tests/test_updates.py checks the bits.
 
 Buffers are 1-D float32 arrays in row-major order; `_gemm(ta, tb, m, n, k, a, b, c, beta)`
 computes c (m, n) = op(a) @ op(b) + beta * c, op(a) = a (m, k) or, if ta, a stored (k, m)
