@@ -28,15 +28,15 @@ from herdrl.updates import AutogradUpdate, FusedUpdate, KernelUpdate
 
 
 def time_steps(update, states, targets, steps: int, rng) -> float:
+    """ms per `step_rows` (what the trainer calls: gather a minibatch of replay rows, step)."""
     def one():
-        idx = torch.from_numpy(rng.integers(0, len(states), 100))
-        return update.step(states.index_select(0, idx), targets.index_select(0, idx))
+        return update.step_rows(states, targets, rng.integers(0, len(states), 100))
 
     for _ in range(200):  # warm-up
         one()
     start = time.perf_counter()
     losses = [one() for _ in range(steps)]
-    torch.stack(losses).sum().item()
+    sum(losses)
     return 1e3 * (time.perf_counter() - start) / steps
 
 
@@ -56,8 +56,8 @@ def main() -> None:
             torch.manual_seed(0)
             model = build_model(method, variant, humans, others)
             gen = torch.Generator().manual_seed(0)
-            states = torch.randn(100_000, humans + others, input_dim(method, variant),
-                                 generator=gen)
+            states = torch.randn(100_000, 1, humans + others, input_dim(method, variant),
+                                 generator=gen)  # replay storage: (C, frames, N, D)
             targets = torch.randn(100_000, generator=gen)
             kinds = {"autograd": AutogradUpdate}
             if isinstance(model, RelationalValueNet):

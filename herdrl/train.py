@@ -335,9 +335,7 @@ class Trainer:
         """One Adam step on a minibatch of stored transitions; returns its loss."""
         buf = self.buffer
         n = min(self.cfg.batch_size, buf.size)
-        idx = torch.from_numpy(self.rng.integers(0, buf.size, n))
-        states = _squeeze_frames(buf.states.index_select(0, idx))
-        return self.learner.step(states, buf.targets.index_select(0, idx)).item()
+        return self.learner.step_rows(buf.states, buf.targets, self.rng.integers(0, buf.size, n))
 
     def _learn_after_episode(self) -> None:
         cfg = self.cfg

@@ -7,7 +7,9 @@ Two implementations of the same step, chosen by `make_update(model, lr, backward
   so Adam is one call of the same fused kernel over all of them (Adam is elementwise: the update
   is per-parameter Adam's). tests/test_updates.py checks both against each other.
 
-Both return the minibatch loss as a 0-d tensor and keep `optimizer` (for checkpoints).
+`step(states, targets)` returns the minibatch loss as a 0-d tensor; `step_rows(storage,
+targets, idx)` steps on rows idx of replay storage and returns it as a float (what the trainer
+calls). Both keep `optimizer` (for checkpoints).
 """
 from __future__ import annotations
 
@@ -21,7 +23,17 @@ from herdrl.models.relational_kernel import RelationalKernel
 BACKWARDS = ("auto", "autograd", "kernel", "fused")
 
 
-class AutogradUpdate:
+class _RowsStep:
+    def step_rows(self, states: torch.Tensor, targets: torch.Tensor, idx) -> float:
+        """One step on the minibatch states[idx], targets[idx] of replay storage (C, F, N, D)
+        and (C,) (F = 1 frame is squeezed away); returns the loss as a float."""
+        i = torch.from_numpy(idx)
+        batch = states.index_select(0, i)
+        batch = batch[:, 0] if batch.shape[1] == 1 else batch
+        return self.step(batch, targets.index_select(0, i)).item()
+
+
+class AutogradUpdate(_RowsStep):
     def __init__(self, model: nn.Module, lr: float):
         self.model = model
         self.optimizer = torch.optim.Adam(model.parameters(), lr=lr, fused=True)
@@ -55,7 +67,7 @@ def flatten_parameters(model: nn.Module, order: list[str]) -> tuple[nn.Parameter
     return flat, spans
 
 
-class KernelUpdate:
+class KernelUpdate(_RowsStep):
     def __init__(self, model: RelationalValueNet, lr: float):
         if not isinstance(model, RelationalValueNet):
             raise ValueError(f"the hand-written backward exists for HeR-DRL / HoR-DRL only, "
@@ -112,6 +124,11 @@ class FusedUpdate(KernelUpdate):
         loss = self.fused.step(states, targets)  # no autograd anywhere: no no_grad() needed
         self._adam()
         return torch.tensor(loss)
+
+    def step_rows(self, states: torch.Tensor, targets: torch.Tensor, idx) -> float:
+        loss = self.fused.step_rows(states, targets, idx)  # the gather is compiled too
+        self._adam()
+        return float(loss)
 
 
 def make_update(model: nn.Module, lr: float, backward: str = "auto"):

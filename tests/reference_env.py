@@ -9,6 +9,7 @@ import math
 
 import numpy as np
 
+from herdrl.reward import Status
 from herdrl.scenarios import generate_case
 
 
@@ -139,3 +140,78 @@ class ReferenceCrowdSim:
     def goals(self):
         agents = [self.robot] + self.humans + self.others
         return np.array([[a["gx"], a["gy"]] for a in agents])
+
+
+# ---------------------------------------------------------------------------------------------
+# herdrl.reward.evaluate_step as it was written in numpy (vectorised over environments x
+# candidates) before it was compiled: the compiled version must give the same bits.
+def segment_clearance_numpy(rel_pos: np.ndarray, rel_vel: np.ndarray, radius_sum: np.ndarray,
+                      dt: float) -> np.ndarray:
+    """Closest boundary distance over one step between the robot and each agent.
+
+    rel_pos (..., M, 2): agent minus robot position; rel_vel (..., M, 2): agent minus robot
+    velocity; radius_sum (M,). Returns (..., M): min over the segment rel_pos -> rel_pos +
+    rel_vel dt of its distance to the origin, minus radius_sum (`point_to_segment_dist`).
+    """
+    x1, y1 = rel_pos[..., 0], rel_pos[..., 1]
+    x2 = x1 + rel_vel[..., 0] * dt
+    y2 = y1 + rel_vel[..., 1] * dt
+    px, py = x2 - x1, y2 - y1
+    seg2 = px * px + py * py
+    still = seg2 == 0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        u = ((0.0 - x1) * px + (0.0 - y1) * py) / seg2
+    u = np.clip(np.where(still, 0.0, u), 0.0, 1.0)
+    cx = x1 + u * px
+    cy = y1 + u * py
+    return np.sqrt(cx * cx + cy * cy) - radius_sum
+
+
+def evaluate_step_numpy(robot_pos: np.ndarray, robot_goal: np.ndarray, end_pos: np.ndarray,
+                  robot_vel: np.ndarray, agent_pos: np.ndarray, agent_vel: np.ndarray,
+                  agent_radius: np.ndarray, is_human: np.ndarray, time: np.ndarray,
+                  cfg) -> dict:
+    """Apply the rules above.
+
+    robot_pos, robot_goal (E, 2); end_pos, robot_vel (E, A, 2) per candidate; agent_pos and the
+    agents' new ORCA velocities agent_vel (E, M, 2); agent_radius (M,); is_human (M,) bool;
+    time (E,) global time before the step.
+    """
+    rw = cfg.reward
+    num_env, num_cand = end_pos.shape[:2]
+    rel_pos = (agent_pos - robot_pos[:, None, :])[:, None]  # (E, 1, M, 2)
+    rel_vel = agent_vel[:, None] - robot_vel[:, :, None]  # (E, A, M, 2)
+    clearance = segment_clearance_numpy(rel_pos, rel_vel, agent_radius + cfg.robot_radius, cfg.dt)
+    collision = (clearance < 0).any(axis=-1)
+
+    inf = np.full((num_env, num_cand), np.inf)
+    human_d = clearance[..., is_human]
+    other_d = clearance[..., ~is_human]
+    dmin = human_d.min(axis=-1) if human_d.shape[-1] else inf
+    other_min = other_d.min(axis=-1) if other_d.shape[-1] else inf
+    close = human_d < rw.discomfort_dist
+    if human_d.shape[-1]:
+        # sequential sum in human index order, as the authors' loop adds them
+        safety = np.cumsum(np.where(close, human_d - rw.discomfort_dist, 0.0), axis=-1)[..., -1]
+    else:
+        safety = np.zeros((num_env, num_cand))
+    count = close.sum(axis=-1)
+
+    to_goal_now = robot_pos - robot_goal
+    dist_now = np.sqrt(to_goal_now[:, 0] ** 2 + to_goal_now[:, 1] ** 2)[:, None]
+    to_goal_end = end_pos - robot_goal[:, None, :]
+    dist_end = np.sqrt(to_goal_end[..., 0] ** 2 + to_goal_end[..., 1] ** 2)
+    progress = dist_now - dist_end
+    reaching = dist_end < cfg.robot_radius
+
+    timeout = (time >= cfg.timeout_time)[:, None] & np.ones((1, num_cand), dtype=bool)
+    status = np.full((num_env, num_cand), Status.RUNNING, dtype=np.int8)
+    status[reaching] = Status.REACH_GOAL
+    status[collision] = Status.COLLISION
+    status[timeout] = Status.TIMEOUT
+    terminal = np.where(status == Status.COLLISION, rw.collision,
+                        np.where(status == Status.REACH_GOAL, rw.success, 0.0))
+    reward = 1.0 * terminal + rw.goal_factor * progress + rw.discomfort_factor * safety
+    discomfort = (status == Status.RUNNING) & (dmin < rw.discomfort_dist)
+    return dict(reward=reward, status=status, min_human_dist=dmin, discomfort=discomfort,
+                discomfort_count=count, min_other_dist=other_min)

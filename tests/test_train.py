@@ -126,13 +126,13 @@ def test_a_run_follows_the_schedule(tmp_path):
     cfg = tiny()
     trainer = Trainer(cfg, tmp_path, progress=False)
     steps = []
-    original = trainer.learner.step
+    original = trainer.learner.step_rows  # what the trainer calls for each minibatch
 
     def counting_step(*args, **kwargs):
         steps.append(trainer.finished)
         return original(*args, **kwargs)
 
-    trainer.learner.step = counting_step
+    trainer.learner.step_rows = counting_step
     trainer.run()
     # 4 updates after each of the 16 episodes, taken once that episode has finished
     assert len(steps) == 16 * 4
@@ -320,3 +320,18 @@ def test_resume_of_a_finished_run_is_a_no_op(tmp_path):
     assert resumed.cfg.env.humans_after_goal == "stop"
     resumed.run()
     assert log_rows(tmp_path) == before and resumed.finished == 4
+
+
+TIMING = ROOT / "data" / "runs" / "timing"
+
+
+@pytest.mark.parametrize("rerun", sorted(p.name for p in TIMING.glob("*")) if TIMING.is_dir()
+                         else [])
+def test_committed_timing_reruns_reproduce_the_committed_runs(rerun):
+    """data/runs/timing/<scenario>_<method>_seed<k>_<commit>/ holds the logs of a later rerun of
+    a committed run (to time a newer trainer): all columns but the wall time must be equal."""
+    folder = TIMING / rerun
+    config = json.loads((folder / "config.json").read_text())["train"]
+    run = ROOT / "data" / "runs" / config["scenario"] / config["method"] / f"seed{config['seed']}"
+    assert log_rows(folder) == log_rows(run)
+    assert log_rows(folder, "val_log.csv") == log_rows(run, "val_log.csv")

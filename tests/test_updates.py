@@ -192,6 +192,28 @@ def test_inference_goes_through_the_compiled_forward_and_tracks_the_weights(
     assert out.requires_grad and calls == [1296, 1296]
 
 
+@pytest.mark.parametrize("backward", ["autograd", "kernel", "fused"])
+def test_a_step_on_replay_rows_is_the_step_on_the_gathered_batch(backward):
+    if backward == "fused" and not relational_fused.fused_available():
+        pytest.skip("this torch build exports no BLAS sgemm_")
+    torch.manual_seed(0)
+    model = build_model("her-drl", "multi", 5, 2)
+    rows, plain = make_update(model, 1e-3, backward), make_update(copy.deepcopy(model), 1e-3,
+                                                                  backward)
+    storage, targets = torch.randn(50, 1, 7, 14), torch.randn(50)
+    idx = np.random.default_rng(0).integers(0, 50, 20)
+    loss = rows.step_rows(storage, targets, idx)
+    expected = plain.step(storage[torch.from_numpy(idx), 0], targets[torch.from_numpy(idx)])
+    assert isinstance(loss, float) and loss == expected.item()
+    assert all(torch.equal(p, q) for p, q in zip(model.parameters(), plain.model.parameters()))
+    if backward == "fused":
+        for bad in (np.array([0, 50]), np.array([-1]), np.zeros(0, np.int64)):
+            with pytest.raises(ValueError, match="minibatch indices"):
+                rows.step_rows(storage, targets, bad)
+        with pytest.raises(ValueError, match=r"replay storage must be \(C, 1, N, D\)"):
+            rows.step_rows(storage[:, 0], targets, idx)
+
+
 @needs_sgemm
 def test_fused_adam_steps_equal_the_kernels():
     torch.manual_seed(0)

@@ -492,6 +492,22 @@ def parameter_spans(model) -> dict:
     return spans
 
 
+@njit(cache=True, nogil=True)
+def fused_step_rows(S, T, idx, P, Gr, mlp_tab, mlp_nl, conv_tab, num_e, sizes, context,
+                    self_term, bias, multi_rows, vec):
+    """fused_step on the minibatch S[idx, 0], T[idx] of replay storage S (C, 1, N, D), T (C,)."""
+    b, n, d = idx.size, S.shape[2], S.shape[3]
+    X = np.empty((b, n, d), np.float32)
+    y = np.empty(b, np.float32)
+    for j in range(b):
+        row = idx[j]
+        y[j] = T[row]
+        for k in range(n):
+            _copy_into(X[j, k], S[row, 0, k])
+    return fused_step(X, y, P, Gr, mlp_tab, mlp_nl, conv_tab, num_e, sizes, context, self_term,
+                      bias, multi_rows, vec)
+
+
 class FusedRelational:
     """The compiled forward / step of one RelationalValueNet, for weights laid out as
     `parameter_spans` says (name -> (offset, size) in one flat float32 buffer).
@@ -562,6 +578,25 @@ class FusedRelational:
         y = targets.detach().contiguous().numpy()
         return fused_step(x, y, self.P, self.G, self.mlp_tab, self.mlp_nl, self.conv_tab,
                           self.num_e, sizes, context, self_term, bias, multi_rows, VEC)
+
+    def step_rows(self, states: torch.Tensor, targets: torch.Tensor, idx: np.ndarray) -> float:
+        """step() on states[idx, 0], targets[idx] (replay storage (C, 1, N, D) and (C,)),
+        gathered inside the compiled call."""
+        if self.G is None:
+            raise ValueError("FusedRelational.step_rows needs a flat buffer with a .grad")
+        if states.dim() != 4 or states.shape[1] != 1 or targets.shape != states.shape[:1]:
+            raise ValueError(f"replay storage must be (C, 1, N, D) states with (C,) targets, "
+                             f"got {tuple(states.shape)} and {tuple(targets.shape)}")
+        if targets.dtype != torch.float32:
+            raise ValueError(f"targets must be float32, got {targets.dtype}")
+        idx = np.ascontiguousarray(idx, dtype=np.int64)
+        if idx.ndim != 1 or idx.size == 0 or idx.min() < 0 or idx.max() >= len(states):
+            raise ValueError(f"minibatch indices must be a non-empty 1-D array in "
+                             f"[0, {len(states)})")
+        _, sizes, context, self_term, bias, multi_rows = self._args(states[:1, 0])
+        return fused_step_rows(states.numpy(), targets.numpy(), idx, self.P, self.G,
+                               self.mlp_tab, self.mlp_nl, self.conv_tab, self.num_e, sizes,
+                               context, self_term, bias, multi_rows, VEC)
 
     def value(self, states: torch.Tensor, P: np.ndarray | None = None) -> torch.Tensor:
         """V(states) (B,) with the weights P (default: the bound flat buffer)."""
