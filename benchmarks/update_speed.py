@@ -1,6 +1,7 @@
 """One learning step (minibatch of 100, MSE, Adam): autograd, the torch kernel, the fused call.
 
-    python benchmarks/update_speed.py [--steps 3000] [--rounds 3] [--methods her-drl hor-drl lm-sarl]
+    python benchmarks/update_speed.py [--steps 3000] [--rounds 3]
+                                      [--methods her-drl hor-drl lm-sarl]
 
 The implementations of herdrl.updates run side by side in this process, on the same replay
 contents (a 100,000-state buffer; minibatches drawn at random as in training), one torch

@@ -9,11 +9,15 @@ import numpy as np
 import pytest
 import torch
 
-from herdrl.models import build_model
-from herdrl.models import relational_fused
+from herdrl.models import build_model, relational_fused
 from herdrl.models.relational_kernel import RelationalKernel
-from herdrl.updates import (AutogradUpdate, FusedUpdate, KernelUpdate, flatten_parameters,
-                            make_update)
+from herdrl.updates import (
+    AutogradUpdate,
+    FusedUpdate,
+    KernelUpdate,
+    flatten_parameters,
+    make_update,
+)
 
 needs_sgemm = pytest.mark.skipif(not relational_fused.fused_available(),
                                  reason="this torch build exports no BLAS sgemm_ (the fused "
