@@ -243,12 +243,20 @@ def test_column_sums_follow_torchs_order(rows, cols):
     assert np.allclose(out, naive, rtol=1e-5, atol=1e-4)
 
 
-def test_without_sgemm_the_fused_step_is_refused_and_auto_keeps_the_kernel(monkeypatch):
-    monkeypatch.setattr(relational_fused, "_HAVE_SGEMM", False)
+@pytest.mark.parametrize("missing", ["symbol", "disagrees"])
+def test_without_sgemm_the_fused_step_is_refused_and_auto_keeps_the_kernel(monkeypatch,
+                                                                          missing):
+    if missing == "symbol":
+        monkeypatch.setattr(relational_fused, "_HAVE_SGEMM", False)
+    else:  # the symbol exists but computes something else (e.g. an ILP64 BLAS)
+        monkeypatch.setattr(relational_fused, "_CHECKED", [False])
     model = build_model("her-drl", "multi", 5, 2)
     assert type(make_update(model, 1e-3)) is KernelUpdate
     with pytest.raises(ValueError, match="exports no BLAS sgemm_"):
         make_update(build_model("her-drl", "multi", 5, 2), 1e-3, "fused")
+    with torch.no_grad():  # inference falls back to the torch kernel too
+        x, _ = batch(model)
+        assert torch.equal(model(x), RelationalKernel(model).forward(x))
 
 
 @needs_sgemm

@@ -49,8 +49,33 @@ _sgemm = types.ExternalFunction("sgemm_", types.void(*([types.voidptr] * 13)))
 _NO, _TRANS = 78, 84  # 'N', 'T'
 
 
+_CHECKED: list[bool] = []
+
+
 def fused_available() -> bool:
-    return _HAVE_SGEMM
+    """True if libtorch exports `sgemm_` and it computes what torch.mm computes (checked once
+    on a small product with every transpose combination, so an ILP64 or otherwise different
+    BLAS disables the fused code instead of giving wrong numbers)."""
+    if not _HAVE_SGEMM:
+        return False
+    if not _CHECKED:
+        _CHECKED.append(_sgemm_agrees_with_torch())
+    return _CHECKED[0]
+
+
+def _sgemm_agrees_with_torch() -> bool:
+    g = torch.Generator().manual_seed(0)
+    a, b = torch.randn(5, 3, generator=g), torch.randn(3, 4, generator=g)
+    s = (np.empty(8, np.int32), np.empty(2, np.float32), np.empty(2, np.uint8))
+    for ta in (False, True):
+        for tb in (False, True):
+            aa = (a.t() if ta else a).contiguous().numpy().ravel()
+            bb = (b.t() if tb else b).contiguous().numpy().ravel()
+            c = np.zeros(20, np.float32)
+            _gemm(ta, tb, 5, 4, 3, aa, bb, c, 0.0, s[0], s[1], s[2])
+            if not np.allclose(c, (a @ b).numpy().ravel(), rtol=1e-5, atol=1e-5):
+                return False
+    return True
 
 
 @njit(cache=True)
@@ -517,8 +542,9 @@ class FusedRelational:
     an argument (`inference_value` packs them per call)."""
 
     def __init__(self, model, spans: dict, flat: torch.Tensor | None = None):
-        if not _HAVE_SGEMM:
-            raise ValueError("this torch build exports no BLAS sgemm_; use backward='kernel'")
+        if not fused_available():
+            raise ValueError("this torch build exports no BLAS sgemm_ that agrees with "
+                             "torch.mm; use backward='kernel'")
         self.model = model
         self.multi = model.variant == "multi"
         self.P = flat.detach().numpy() if flat is not None else None
