@@ -76,7 +76,7 @@ from herdrl.evaluate import git_revision, package_versions, run_episodes
 from herdrl.metrics import GAMMA, EpisodeRecorder, summarize
 from herdrl.models import FRAMES, build_model
 from herdrl.observation import ObservationSpec, current_rows
-from herdrl.updates import BACKWARDS, make_update
+from herdrl.updates import BACKWARDS, make_update, squeeze_frames
 
 TRAIN_CASES_PER_SEED = 1_000_000
 
@@ -183,7 +183,7 @@ class ReplayBuffer:
         else:
             idx = (self.stale_from + torch.arange(self.stale)) % self.capacity
         for part in idx.split(chunk) if len(idx) else ():  # nothing stale: no forward at all
-            value = target_net(_squeeze_frames(self.next_states[part]))
+            value = target_net(squeeze_frames(self.next_states[part]))
             keep = 1.0 - self.terminal[part] if mask else 1.0
             self.targets[part] = self.rewards[part] + discount * value * keep
         self.stale = 0
@@ -201,11 +201,6 @@ class ReplayBuffer:
             getattr(self, name)[:n] = state[name]
         self.position, self.size = state["position"], n
         self.stale_from, self.stale = state["stale_from"], state["stale"]
-
-
-def _squeeze_frames(x: torch.Tensor) -> torch.Tensor:
-    """(B, 1, M, D) -> (B, M, D) for single-frame models; stacks stay (B, F, M, D)."""
-    return x[:, 0] if x.shape[1] == 1 else x
 
 
 def _write_csv(path: Path, rows: list[dict]) -> None:

@@ -23,14 +23,18 @@ from herdrl.models.relational_kernel import RelationalKernel
 BACKWARDS = ("auto", "autograd", "kernel", "fused")
 
 
+def squeeze_frames(x: torch.Tensor) -> torch.Tensor:
+    """Replay rows (B, 1, M, D) -> (B, M, D) for single-frame models; stacks stay (B, F, M, D)."""
+    return x[:, 0] if x.shape[1] == 1 else x
+
+
 class _RowsStep:
     def step_rows(self, states: torch.Tensor, targets: torch.Tensor, idx) -> float:
         """One step on the minibatch states[idx], targets[idx] of replay storage (C, F, N, D)
-        and (C,) (F = 1 frame is squeezed away); returns the loss as a float."""
+        and (C,); returns the loss as a float."""
         i = torch.from_numpy(idx)
-        batch = states.index_select(0, i)
-        batch = batch[:, 0] if batch.shape[1] == 1 else batch
-        return self.step(batch, targets.index_select(0, i)).item()
+        return self.step(squeeze_frames(states.index_select(0, i)),
+                         targets.index_select(0, i)).item()
 
 
 class AutogradUpdate(_RowsStep):

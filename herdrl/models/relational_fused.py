@@ -315,10 +315,7 @@ def _forward(X, P, mlp_tab, mlp_nl, conv_tab, num_e, sizes, context, self_term, 
                   s[0], s[1], s[2])
         else:
             h[:] = 0.0
-        for k in range(n_g):
-            for j in range(b):
-                _add_into(h[(k * b + j) * o:(k * b + j + 1) * o],
-                          ctx[j * num_g * o + g * o:j * num_g * o + (g + 1) * o])
+        _add_share(h, n_g, b, o, ctx, num_g * o, g * o)
         _relu(h)
         hidden.append(h)
 
@@ -368,6 +365,17 @@ def _node_sum(x, n_g, b, width, out, out_cols, col):
         for j in range(b):
             _add_into(out[j * out_cols + col:j * out_cols + col + width],
                       x[(k * b + j) * width:(k * b + j + 1) * width])
+
+
+@njit(cache=True)
+def _add_share(x, n_g, b, width, src, src_cols, col):
+    """x[k * B + j] += src[j, col:col + width] for every node k of the block (node-major x):
+    the block's column slice of a per-sample matrix, given to each of its nodes (the
+    transpose of _node_sum)."""
+    for k in range(n_g):
+        for j in range(b):
+            _add_into(x[(k * b + j) * width:(k * b + j + 1) * width],
+                      src[j * src_cols + col:j * src_cols + col + width])
 
 
 @njit(cache=True)
@@ -486,10 +494,7 @@ def fused_step(X, y, P, Gr, mlp_tab, mlp_nl, conv_tab, num_e, sizes, context, se
                   s[0], s[1], s[2])
         else:
             d[:] = 0.0
-        for k in range(n_g):
-            for j in range(b):
-                _add_into(d[(k * b + j) * i:(k * b + j + 1) * i],
-                          d_sums1[j * num_g * i + g * i:j * num_g * i + (g + 1) * i])
+        _add_share(d, n_g, b, i, d_sums1, num_g * i, g * i)
         _mlp_backward(P, Gr, mlp_tab[g], mlp_nl[g], acts, bases[g], d, n_g * b, True, False, s,
                       vec)
     return loss[0]
