@@ -24,8 +24,12 @@ timeline (`log_tick` is off by default in rerun 0.41) and `send_properties=False
 recording's wall-clock start time. The logged data is thus the same on every run; the file's
 bytes are not (rerun's row and chunk ids are time-based).
 
-Rerun draws 2D views with y pointing down (rerun issue #1387), so the scene appears upside
-down; positions are logged in env coordinates, unchanged.
+Orientation: rerun draws 2D views with y pointing down and, in 0.41, ignores ViewCoordinates
+there (it only orients 3D views; rerun issue #1387). The 2D scene (robot, humans, other robots,
+goals, trails, heading) is therefore logged in screen coordinates (x, -y) (`to_screen`), so env +y
+points up on screen as in the paper's figures: the robot starts at the bottom, (0, -4) in the env,
+logged as (0, 4). Values shown on hover are these screen coordinates; the time series and the
+action text (a velocity command's (vx, vy)) stay in env coordinates.
 """
 from __future__ import annotations
 
@@ -52,6 +56,7 @@ SERIES_COLORS = ((214, 39, 40), (148, 103, 189), (140, 86, 75), (227, 119, 194),
 STATUS_LEVEL = {"success": rr.TextLogLevel.INFO, "timeout": rr.TextLogLevel.WARN,
                 "collision": rr.TextLogLevel.ERROR}
 ARENA = 6.0  # half width of the 2D views' initial visible area, m
+SCREEN_FROM_ENV = np.array([1.0, -1.0], dtype=np.float32)  # y negated: env +y up on screen
 
 
 @dataclass(frozen=True)
@@ -60,11 +65,19 @@ class RecordedEpisode:
 
     name: str
     record: EpisodeRecord
-    final_pos: np.ndarray  # (N, 2) agent positions after the last step (robot, humans, others)
+    final_pos: np.ndarray  # (N, 2) env positions after the last step (robot, humans, others)
 
 
 def _wrap(angle: np.ndarray) -> np.ndarray:
     return (angle + np.pi) % (2 * np.pi) - np.pi
+
+
+def to_screen(xy) -> np.ndarray:
+    """Env positions or vectors (..., 2) in the 2D views' coordinates (x, -y), as float32."""
+    xy = np.asarray(xy, dtype=np.float32)
+    if xy.shape[-1:] != (2,):
+        raise ValueError(f"to_screen needs (..., 2) x/y values, got shape {xy.shape}")
+    return xy * SCREEN_FROM_ENV
 
 
 def unique_names(names: Sequence[str]) -> list[str]:
@@ -92,6 +105,7 @@ class _EpisodeLogger:
         category[env.is_human] = HUMAN_COLOR
         self.trail_colors = np.concatenate([category, np.full((env.num_agents, 1), 160,
                                                               dtype=np.uint8)], axis=1)
+        # past positions in screen coordinates
         self.trail = np.zeros((env.config.max_steps + 2, env.num_agents, 2), dtype=np.float32)
         self.total = 0.0
         series = {"reward": "reward", "return": "return", "min_human_dist": "min human dist",
@@ -106,14 +120,15 @@ class _EpisodeLogger:
         return f"{self.root}/{name}"
 
     def state(self, t: int) -> None:
-        """Positions, goals, heading and trails of the current state (after t steps)."""
+        """Positions, goals, heading and trails of the current state (after t steps), in screen
+        coordinates (`to_screen`)."""
         env, log = self.env, self.rec.log
-        pos, goal, radius = env.pos[0], env.goal[0], env.radius
+        pos, goal, radius = to_screen(env.pos[0]), to_screen(env.goal[0]), env.radius
         self.trail[t] = pos
         log(self._path("robot"), rr.Points2D(pos[:1], radii=radius[:1], colors=ROBOT_COLOR))
         log(self._path("humans"), rr.Points2D(pos[self.humans], radii=radius[self.humans],
                                               colors=HUMAN_COLOR))
-        heading = radius[0] * np.array([np.cos(env.theta[0]), np.sin(env.theta[0])])
+        heading = to_screen(radius[0] * np.array([np.cos(env.theta[0]), np.sin(env.theta[0])]))
         log(self._path("heading"), rr.Arrows2D(origins=pos[:1], vectors=heading[None],
                                                colors=(0, 0, 0)))
         log(self._path("goals/robot"), rr.Points2D(goal[:1], radii=0.1, colors=ROBOT_COLOR))

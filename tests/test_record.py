@@ -1,5 +1,6 @@
 """Rerun replays (herdrl.record): the .rrd is read back with rerun's own reader
-(`rerun.chunk.RrdReader`) and compared with independent `run_episodes` calls."""
+(`rerun.chunk.RrdReader`) and compared with independent `run_episodes` calls. The 2D scene is
+logged as (x, -y), so that env +y points up in rerun's y-down 2D views (`flip_y` here)."""
 from __future__ import annotations
 
 from collections import defaultdict
@@ -45,6 +46,11 @@ def read_rrd(path: Path) -> tuple[dict[str, list[dict]], set[str], int]:
     return rows, timelines, len(reader.blueprints())
 
 
+def flip_y(xy) -> np.ndarray:
+    """Env x/y values as the 2D views hold them: float32, y negated."""
+    return np.asarray(xy, dtype=np.float32) * np.float32([1, -1])
+
+
 def steps_of(rows: dict[str, list[dict]], entity: str) -> list[int]:
     return [r["step"] for r in rows[entity]]
 
@@ -76,7 +82,7 @@ def check_episode(rows, root: str, episode, reference, scenario: Scenario) -> No
     assert status[0]["TextLog:text"][0].startswith(f"{reference.status} after {T} steps")
     end = rows[f"{root}/robot"][-1]
     assert end["sim_time"].total_seconds() == T * EnvConfig().dt  # a duration timeline
-    final = episode.final_pos.astype(np.float32)
+    final = flip_y(episode.final_pos)
     np.testing.assert_array_equal(last_positions(rows, f"{root}/robot"), final[:1])
     np.testing.assert_array_equal(last_positions(rows, f"{root}/humans"), final[1:1 + H])
     if scenario.other_robots:
@@ -102,9 +108,41 @@ def test_orca_replay_matches_evaluation(tmp_path):
     check_episode(rows, "/orca", episode, reference, scenario)
     layout, _ = generate_case(scenario, case_seed("test", case), cfg)
     start = rows["/orca/humans"][0]["Points2D:positions"]
-    np.testing.assert_allclose(start, layout.start[1:1 + scenario.humans], atol=1e-6)
+    np.testing.assert_allclose(start, flip_y(layout.start[1:1 + scenario.humans]), atol=1e-6)
     assert rows["/orca/humans"][0]["Points2D:radii"] == pytest.approx([cfg.human_radius] * 3)
     assert all(r["Scalars:scalars"] == [-1.0] for r in rows["/orca/action_index"])
+
+
+def test_replay_is_drawn_y_up(tmp_path):
+    """Rerun's 2D views draw y pointing down, so every 2D entity is logged with y negated: the
+    robot, starting at env (0, -r) and heading (theta = pi/2) for its goal (0, r), is drawn at the
+    bottom of the view, pointing and moving up, as in the paper's figures."""
+    cfg, scenario, case = EnvConfig(), Scenario(2, 1), 7
+    out = tmp_path / "y_up.rrd"
+    [episode] = record_episodes([("orca", OrcaRobotPolicy(cfg))], scenario, case, out,
+                                config=cfg)
+    rows, _, _ = read_rrd(out)
+    r, H = cfg.circle_radius, scenario.humans
+    first = {e: rows[f"/orca/{e}"][0] for e in ("robot", "humans", "other_robots", "heading",
+                                               "goals/robot", "goals/humans",
+                                               "goals/other_robots")}
+    for entity, column, expected in (("robot", "Points2D:positions", [0.0, r]),
+                                     ("goals/robot", "Points2D:positions", [0.0, -r]),
+                                     ("heading", "Arrows2D:origins", [0.0, r]),
+                                     ("heading", "Arrows2D:vectors", [0.0, -cfg.robot_radius])):
+        np.testing.assert_allclose(first[entity][column], [expected], atol=1e-6,
+                                   err_msg=f"{entity} {column}")
+    layout, _ = generate_case(scenario, case_seed("test", case), cfg)
+    for entity, part in (("humans", slice(1, 1 + H)), ("other_robots", slice(1 + H, None))):
+        np.testing.assert_allclose(first[entity]["Points2D:positions"],
+                                   flip_y(layout.start[part]), atol=1e-6)
+        np.testing.assert_allclose(first[f"goals/{entity}"]["Points2D:positions"],
+                                   flip_y(layout.goal[part]), atol=1e-6)
+    path = [row["Points2D:positions"][0][1] for row in rows["/orca/robot"]]
+    assert path[-1] < path[0]  # towards the goal: up the screen
+    strips = rows["/orca/trails"][-1]["LineStrips2D:strips"]
+    np.testing.assert_allclose(strips[0][0], [0.0, r], atol=1e-6)
+    np.testing.assert_array_equal([s[-1] for s in strips], flip_y(episode.final_pos))
 
 
 @needs_her
