@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import csv
 import functools
+import io
 import json
 import subprocess
 from dataclasses import asdict
@@ -18,6 +19,7 @@ import numpy as np
 from tqdm import tqdm
 
 from herdrl import __version__
+from herdrl.atomic import atomic_write_text
 from herdrl.config import EnvConfig, Scenario
 from herdrl.env import JointState, Lookahead, VecCrowdEnv
 from herdrl.metrics import EpisodeRecord, EpisodeRecorder, summarize
@@ -110,20 +112,25 @@ def package_versions() -> dict:
 def write_results(records: list[EpisodeRecord], path: Path | str, metadata: dict,
                   config: EnvConfig | None = None) -> dict:
     """Write `path` (one CSV row per case) and `path` with suffix .json (metadata, the full
-    config, git hash, package versions and the summary). Returns the summary."""
+    config, git hash, package versions and the summary), each atomically (herdrl.atomic), the
+    CSV first. Returns the summary."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.suffix.lower() == ".json":
+        raise ValueError(f"{path}: the per-case results path must not end in .json (the .json "
+                         "with config and summary is written beside it)")
     cfg = config or EnvConfig()
     summary = summarize(records, cfg)
-    with path.open("w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=EpisodeRecord.columns())
-        writer.writeheader()
-        for rec in records:
-            writer.writerow(rec.as_row())
+    rows = io.StringIO(newline="")
+    writer = csv.DictWriter(rows, fieldnames=EpisodeRecord.columns())
+    writer.writeheader()
+    for rec in records:
+        writer.writerow(rec.as_row())
     meta = dict(metadata)
     meta.update(config=asdict(cfg), git=git_revision(), versions=package_versions(),
                 summary=summary, results_csv=path.name)
-    path.with_suffix(".json").write_text(json.dumps(meta, indent=2, default=float) + "\n")
+    text = json.dumps(meta, indent=2, default=float) + "\n"
+    atomic_write_text(path, rows.getvalue())
+    atomic_write_text(path.with_suffix(".json"), text)
     return summary
 
 

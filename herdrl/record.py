@@ -41,6 +41,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from herdrl.atomic import atomic_path
 from herdrl.config import EnvConfig, Scenario
 from herdrl.env import StepResult, VecCrowdEnv
 from herdrl.evaluate import Policy
@@ -263,14 +264,15 @@ def record_episodes(policies: Sequence[tuple[str, Policy]], scenario: Scenario |
         raise ValueError("rerun logging is disabled (RERUN=off in the environment?)")
     rec.set_log_time_enabled(False)
     rec.set_log_tick_enabled(False)
-    rec.save(out_path, default_blueprint=blueprint(names, value_names, scenario.multi_robot))
-    try:
-        return [_run_one(rec, name, policy, scenario, case, seed, cfg, phase, backend,
-                         SERIES_COLORS[k % len(SERIES_COLORS)])
-                for k, (name, (_, policy)) in enumerate(zip(names, policies))]
-    finally:
-        rec.flush()
-        rec.disconnect()
+    with atomic_path(out_path) as tmp:  # out_path appears only once complete
+        rec.save(tmp, default_blueprint=blueprint(names, value_names, scenario.multi_robot))
+        try:
+            return [_run_one(rec, name, policy, scenario, case, seed, cfg, phase, backend,
+                             SERIES_COLORS[k % len(SERIES_COLORS)])
+                    for k, (name, (_, policy)) in enumerate(zip(names, policies))]
+        finally:
+            rec.flush()
+            rec.disconnect()
 
 
 # ---------------------------------------------------------------------------------- CLI
