@@ -4,8 +4,10 @@ Each name is a notebook `notebooks/<name>.ipynb`; papermill executes it with the
 Python interpreter (a kernel spec pointing at sys.executable is made for the run, so no
 Jupyter kernel needs installing) into `paper_figures/notebooks/<name>.ipynb`, and nbconvert
 exports it to `<name>.html` beside it. The notebooks write their own outputs (tables, figures)
-under `paper_figures/`. `--param key=value` (repeatable) overrides a notebook parameter; the
-value is read as JSON when it parses (20, 0.5, true, null, ["a"]) and as a string otherwise.
+under `paper_figures/`; an exploration notebook (`SCRATCH`: explore) writes them and its
+executed copy to its `out_dir` instead (default `explore_out/`, git-ignored).
+`--param key=value` (repeatable) overrides a notebook parameter; the value is read as JSON
+when it parses (20, 0.5, true, null, ["a"]) and as a string otherwise.
 
     python -m herdrl.reproduce table1 table2 ablation
     python -m herdrl.reproduce table1 --param cases=20 --param out_dir=/tmp/t --out /tmp/t/nb
@@ -26,6 +28,9 @@ ROOT = Path(__file__).resolve().parent.parent
 NOTEBOOKS_DIR = ROOT / "notebooks"
 OUT_DIR = ROOT / "paper_figures" / "notebooks"
 KERNEL_NAME = "herdrl-reproduce"
+# notebooks that explore rather than regenerate: name -> their out_dir default (git-ignored);
+# their executed copy goes there too (or to the out_dir passed), never to paper_figures/
+SCRATCH = {"explore": "explore_out"}
 
 
 def known_notebooks(directory: Path = NOTEBOOKS_DIR) -> list[str]:
@@ -68,6 +73,14 @@ def interpreter_kernel():
         shutil.rmtree(tmp, ignore_errors=True)
 
 
+def default_out(name: str, parameters: dict | None = None) -> Path:
+    """Where the executed copy of notebook `name` goes when --out is not given."""
+    if name not in SCRATCH:
+        return OUT_DIR
+    out = Path(str((parameters or {}).get("out_dir", SCRATCH[name])))
+    return out if out.is_absolute() else ROOT / out
+
+
 def export_html(notebook: Path) -> Path:
     from nbconvert import HTMLExporter
 
@@ -104,8 +117,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("names", nargs="*", help="notebooks to run (see --list)")
     parser.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
                         help="notebook parameter, repeatable (JSON value or string)")
-    parser.add_argument("--out", default=str(OUT_DIR),
-                        help="folder for the executed notebooks and their HTML")
+    parser.add_argument("--out", default=None,
+                        help="folder for the executed notebooks and their HTML (default "
+                             "paper_figures/notebooks; explore: its out_dir)")
     parser.add_argument("--no-html", action="store_true", help="skip the HTML export")
     parser.add_argument("--log-output", action="store_true",
                         help="stream the notebooks' cell output while they run")
@@ -139,15 +153,16 @@ def main(argv=None) -> int:
         for i, name in enumerate(args.names, 1):
             print(f"[{i}/{len(args.names)}] {name}: running notebooks/{name}.ipynb"
                   + (f" with {params}" if params else ""), flush=True)
+            out = Path(args.out) if args.out else default_out(name, params)
             try:
-                res = run_notebook(name, params, Path(args.out), kernel, html=not args.no_html,
+                res = run_notebook(name, params, out, kernel, html=not args.no_html,
                                    log_output=args.log_output)
             except Exception as err:  # noqa: BLE001 (a failing cell: report it, go on)
                 failed.append(name)
                 first = str(err).strip().splitlines()
                 print(f"[{i}/{len(args.names)}] {name}: FAILED ({type(err).__name__}: "
                       f"{first[-1] if first else ''}); partial notebook in "
-                      f"{Path(args.out) / (name + '.ipynb')}", flush=True)
+                      f"{out / (name + '.ipynb')}", flush=True)
                 continue
             outputs = ", ".join(str(p) for p in (res["notebook"], res["html"]) if p)
             print(f"[{i}/{len(args.names)}] {name}: done in {res['seconds']:.1f} s -> "
