@@ -38,14 +38,15 @@ bench-train: setup
 	$(PY) benchmarks/train_speed.py --episodes 500 --methods her-drl lm-sarl
 	$(PY) benchmarks/train_speed.py --episodes 50 --methods st2 --val-cases 10
 
-# Tables I, II and the ablation: papermill runs notebooks/{table1,table2,ablation}.ipynb into
-# paper_figures/ (md, csv, tex + executed notebooks and HTML). Evaluations are cached in
+# Tables I, II, the ablation and the paper's claims: papermill runs
+# notebooks/{table1,table2,ablation,claims}.ipynb into paper_figures/ (md, csv, tex, claims.md,
+# paper_settings.md + executed notebooks and HTML). Evaluations are cached in
 # data/results/cache/, keyed by checkpoint hash + scenario + profile + backend + settings.
 # ST2 acts ~100x slower than the other models: by default its Table II cells missing from the
 # cache read "not evaluated yet"; `make tables TABLE_PARAMS=` evaluates them too (~10 min each).
 TABLE_PARAMS ?= --param compute_st2=false
 tables: setup
-	$(PY) -m herdrl.reproduce table1 table2 ablation $(TABLE_PARAMS)
+	$(PY) -m herdrl.reproduce table1 table2 ablation claims $(TABLE_PARAMS)
 
 # Figure 5 (trajectories) and the learning curves, PNG + PDF under paper_figures/.
 figures: setup

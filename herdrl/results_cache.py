@@ -451,3 +451,22 @@ def adopt_result(csv_path, checkpoint, *, cases: int, first: int = 0, phase: str
     _write_json_atomic(target.with_suffix(".json"), info)
     _register(directory, ikey, key.checkpoint, path, meta, entry=key)
     return target
+
+
+def cached_records(method: str, scenario, source: str, *, humans_after_goal: str = "new-goal",
+                   cases: int = 1000, st2_cases: int = 100, seed: int | None = None,
+                   compute: bool = False, backend: str = "numba") -> list[EpisodeRecord] | None:
+    """The per-case records of (method, source[, training seed]) on `scenario` (the variant
+    follows from it: single robot where it has no other robots), or None where there is no
+    such checkpoint or result and `compute` does not allow making one. ST2 uses `st2_cases`."""
+    scenario = Scenario.parse(scenario)
+    variant = "multi" if scenario.multi_robot else "single"
+    known = [k for k in known_checkpoints(method, variant, source)
+             if seed is None or k.seed == seed]
+    if not known:
+        return None
+    try:
+        return lookup(known[0], scenario, humans_after_goal=humans_after_goal, backend=backend,
+                      cases=st2_cases if method == "st2" else cases, compute=compute).records
+    except (NotAvailable, ValueError):
+        return None

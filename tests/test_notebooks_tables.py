@@ -8,6 +8,7 @@ import json
 
 import pytest
 
+from herdrl import claims as cl
 from herdrl import paper_values as pv
 from herdrl import reproduce
 from herdrl import results_cache as rc
@@ -23,7 +24,7 @@ def smoke(tmp_path_factory):
         mp.setenv("HERDRL_RUNS_DIR", str(empty))
         mp.setenv("HERDRL_SHARED", str(tmp / "no-shared"))
         mp.delenv("HERDRL_CACHE_DIR", raising=False)
-        status = reproduce.main(["table1", "table2", "ablation", "--param", "cases=20",
+        status = reproduce.main(["table1", "table2", "ablation", "claims", "--param", "cases=20",
                                  "--param", "st2_cases=5", "--param", "compute=false",
                                  "--param", f"out_dir={tmp}", "--out", str(tmp / "nb")])
     assert status == 0
@@ -35,7 +36,7 @@ def _csv(path):
         return list(csv.DictReader(fh))
 
 
-def _cached(method, variant, scenario, cases, monkeypatch, empty):
+def _cached(method, variant, scenario, cases, setting, monkeypatch, empty):
     """Whether the committed cache holds this authors' evaluation (the oracle for a row)."""
     monkeypatch.setenv("HERDRL_AUTHORS_DIR", str(empty))
     monkeypatch.setenv("HERDRL_RUNS_DIR", str(empty))
@@ -44,7 +45,7 @@ def _cached(method, variant, scenario, cases, monkeypatch, empty):
     if not known:
         return False
     try:
-        rc.lookup(known[0], scenario, cases=cases, compute=False)
+        rc.lookup(known[0], scenario, cases=cases, humans_after_goal=setting, compute=False)
     except rc.NotAvailable:
         return False
     return True
@@ -58,18 +59,29 @@ def test_table1_has_every_row(smoke, monkeypatch):
         assert {r["method"] for r in group} == set(methods)
         for method in methods:
             mine = [r for r in group if r["method"] == method]
-            assert {r["source"].split(" (")[0].split(" seed")[0] for r in mine} == \
-                {"authors' release", "ours"}
-            authors = next(r for r in mine if r["source"].startswith("authors"))
-            n = 5 if method == "st2" else 20
-            if _cached(method, variant, pv.TABLE_I_SCENARIOS[variant], n, monkeypatch,
-                       smoke / "empty"):  # committed: served from the cache
-                assert "cached" in authors["status"], authors
-                assert int(authors["cases"]) == n
-            else:
-                assert authors["status"] == "not available"
+            sources = {r["source"].split(" seed")[0] for r in mine}
+            expected = {"authors' release", "ours"} | (
+                set() if method in pv.NOT_IN_PAPER else {"paper"})
+            assert sources == expected, (method, sources)
+            paper = [r for r in mine if r["source"] == "paper"]
+            if paper:  # the paper's digits as printed
+                assert paper[0]["success_rate"] == pv.printed(
+                    "I", method, pv.TABLE_I_SCENARIOS[variant], "success_rate")
+            for setting in ("new-goal", "stop"):
+                authors = next(r for r in mine if r["source"] == "authors' release"
+                               and r["humans_after_goal"] == setting)
+                n = 5 if method == "st2" else 20
+                if _cached(method, variant, pv.TABLE_I_SCENARIOS[variant], n, setting,
+                           monkeypatch, smoke / "empty"):  # committed: served from the cache
+                    assert "cached" in authors["status"], authors
+                    assert int(authors["cases"]) == n
+                    if paper:
+                        assert authors["success_rate_diff"] != ""
+                else:
+                    assert authors["status"] == "not available"
             assert pv.DISPLAY_NAMES[method] in md and pv.DISPLAY_NAMES[method] in tex
-    her = next(r for r in rows if r["method"] == "her-drl" and r["group"].startswith("multi"))
+    her = next(r for r in rows if r["method"] == "her-drl" and r["group"].startswith("Multi")
+               and r["source"] != "paper")
     assert float(her["success_rate_paper"]) == 96.3
     assert tex.count("\\emph{") == 2 and "\\bottomrule" in tex
     assert (smoke / "nb" / "table1.ipynb").is_file() and (smoke / "nb" / "table1.html").is_file()
@@ -80,16 +92,29 @@ def test_table2_has_every_row(smoke, monkeypatch):
     for scenario in pv.TABLE_II_SCENARIOS:
         group = [r for r in rows if r["group"] == scenario]
         assert {r["method"] for r in group} == set(pv.TABLE_II_METHODS), scenario
+        papers = {r["method"] for r in group if r["source"] == "paper"}
+        assert papers == {"lstm-rl", "lm-sarl", "st2", "her-drl"}
         for r in group:
             if not r["source"].startswith("authors"):
                 continue
             n = 5 if r["method"] == "st2" else 20
-            expected = _cached(r["method"], "multi", scenario, n, monkeypatch, smoke / "empty")
+            expected = _cached(r["method"], "multi", scenario, n, r["humans_after_goal"],
+                               monkeypatch, smoke / "empty")
             assert ("cached" in r["status"]) == expected, r
             if expected and r["method"] in rc.POSITIONAL_MULTI:
-                assert "weights trained on 5H2O, evaluated on " + scenario in r["note"]
+                assert "weights trained on 5H2O, network rebuilt for " + scenario in r["note"]
     md = (smoke / "table2.md").read_text()
-    assert all(s in md for s in pv.TABLE_II_SCENARIOS)
+    assert all(f"#### {s}" in md for s in pv.TABLE_II_SCENARIOS)
+
+
+def test_claims_and_settings(smoke):
+    rows = _csv(smoke / "claims.csv")
+    assert [r["claim"] for r in rows] == [c.key for c in cl.CLAIMS]
+    verdicts = {r["paper's table: verdict"] for r in rows}
+    assert verdicts <= {cl.SUPPORTED, cl.CONTRADICTED, cl.NOT_EVALUATED}
+    settings = _csv(smoke / "paper_settings.csv")
+    assert len(settings) == len(pv.PAPER_ROWS)
+    assert "Which humans-after-goal setting" in (smoke / "paper_settings.md").read_text()
 
 
 def test_ablation_has_every_pair(smoke):

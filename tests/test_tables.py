@@ -1,4 +1,4 @@
-"""herdrl.tables and herdrl.paper_values on known inputs."""
+"""herdrl.tables, herdrl.stats and herdrl.paper_values on known inputs."""
 from __future__ import annotations
 
 import csv
@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from herdrl import paper_values as pv
+from herdrl import stats as st
 from herdrl import tables as tb
 from herdrl.metrics import EpisodeRecord, summarize
 
@@ -30,25 +31,25 @@ RECORDS = [_record(0, "success", 40, 2, 0.3), _record(1, "success", 44, 0),
 def test_wilson_interval_matches_hand_computation():
     # 95/100, z = 1.96: centre (0.95 + z^2/200) / (1 + z^2/100) = 0.933353,
     # half z sqrt(0.95*0.05/100 + z^2/40000) / (1 + z^2/100) = 0.045103
-    lo, hi = tb.wilson_interval(95, 100)
+    lo, hi = st.wilson_interval(95, 100)
     assert lo == pytest.approx(0.888250, abs=2e-6)
     assert hi == pytest.approx(0.978456, abs=2e-6)
-    lo, hi = tb.wilson_interval(0, 10)  # upper = (z^2/n) / (1 + z^2/n)
+    lo, hi = st.wilson_interval(0, 10)  # upper = (z^2/n) / (1 + z^2/n)
     assert lo == 0.0 and hi == pytest.approx(0.38415 / 1.38415, abs=1e-5)
-    assert tb.wilson_interval(10, 10)[1] == 1.0
+    assert st.wilson_interval(10, 10)[1] == 1.0
     with pytest.raises(ValueError):
-        tb.wilson_interval(3, 2)
+        st.wilson_interval(3, 2)
     with pytest.raises(ValueError):
-        tb.wilson_interval(0, 0)
+        st.wilson_interval(0, 0)
 
 
 def test_estimates_equal_summarize():
-    c = tb.CaseArrays.from_records(RECORDS)
+    c = st.CaseArrays.from_records(RECORDS)
     s = summarize(RECORDS)
     for metric in pv.METRICS:
-        assert tb.estimate(c, metric) == pytest.approx(s[metric], rel=1e-12), metric
+        assert st.estimate(c, metric) == pytest.approx(s[metric], rel=1e-12), metric
     # the danger denominator counts a timeout as 120 steps
-    assert tb.estimate(c, "danger_frequency") == pytest.approx(11 / (40 + 44 + 10 + 120 + 48))
+    assert st.estimate(c, "danger_frequency") == pytest.approx(11 / (40 + 44 + 10 + 120 + 48))
 
 
 def test_bootstrap_is_repeatable_and_brackets_the_estimate():
@@ -56,24 +57,32 @@ def test_bootstrap_is_repeatable_and_brackets_the_estimate():
     recs = [_record(i, "success" if rng.random() < 0.9 else "collision",
                     int(rng.integers(30, 60)), int(d), 0.15 * int(d))
             for i, d in enumerate(rng.integers(0, 4, 300))]
-    c = tb.CaseArrays.from_records(recs)
-    a, b = tb.intervals(c), tb.intervals(c)
+    c = st.CaseArrays.from_records(recs)
+    a, b = st.intervals(c), st.intervals(c)
     assert a == b
     for metric, (lo, hi) in a.items():
-        assert lo <= tb.estimate(c, metric) <= hi, metric
+        assert lo <= st.estimate(c, metric) <= hi, metric
     assert a["min_dist_in_danger"] == pytest.approx((0.15, 0.15))  # constant per step
-    assert tb.intervals(c, seed=5)["nav_time"] != a["nav_time"]
+    assert st.intervals(c, seed=5)["nav_time"] != a["nav_time"]
 
 
 def test_paired_difference():
-    c = tb.CaseArrays.from_records(RECORDS)
-    assert tb.paired_difference(c, c, "success_rate") == (0.0, 0.0, 0.0)
-    worse = tb.CaseArrays.from_records([_record(r.case, "collision", r.steps)
+    c = st.CaseArrays.from_records(RECORDS)
+    assert st.paired_difference(c, c, "success_rate") == (0.0, 0.0, 0.0)
+    worse = st.CaseArrays.from_records([_record(r.case, "collision", r.steps)
                                         for r in RECORDS])
-    d, lo, hi = tb.paired_difference(c, worse, "collision_rate")
+    d, lo, hi = st.paired_difference(c, worse, "collision_rate")
     assert d == pytest.approx(-0.8) and lo <= d <= hi <= 0
     with pytest.raises(ValueError):
-        tb.paired_difference(c, tb.CaseArrays.from_records(RECORDS[:4]), "success_rate")
+        st.paired_difference(c, st.CaseArrays.from_records(RECORDS[:4]), "success_rate")
+
+
+def test_timeout_rate_and_paired_mean():
+    c = st.CaseArrays.from_records(RECORDS)
+    assert st.estimate(c, "timeout_rate") == pytest.approx(0.2)
+    mean, lo, hi = st.paired_mean(np.array([1.0, 2.0, 3.0, 4.0]))
+    assert mean == 2.5 and 1.0 <= lo <= mean <= hi <= 4.0
+    assert all(math.isnan(v) for v in st.paired_mean(np.array([])))
 
 
 def test_best_indices_ties_and_missing():
@@ -83,66 +92,99 @@ def test_best_indices_ties_and_missing():
     assert tb.best_indices([0.16, 0.17, 0.171], "max", 2) == {1, 2}
 
 
+def _values(sr, cr, time, danger, dist):
+    return dict(zip(pv.METRICS, (sr, cr, time, danger, dist)))
+
+
+def _measured(group, method, values, cases=1000, setting="new-goal", notes=()):
+    return tb.Row(group, method, "authors' release", setting, "cached", values,
+                  {m: (v - 1, v + 1) for m, v in values.items()}, cases,
+                  paper={m: v for m, v in pv.paper_row("I", method, "5H").items()
+                         if v is not None}, notes=list(notes))
+
+
 def _table():
-    rows = [tb.Row("5H", "lstm-rl", "authors' release", "cached",
-                   ours={m: v for m, v in zip(pv.METRICS, (95.5, 4.5, 10.167, 0.06, 0.162))},
-                   ci={m: (v - 1, v + 1) for m, v in zip(pv.METRICS, (95.5, 4.5, 10.167, 0.06,
-                                                                       0.162))},
-                   paper=pv.paper_row("I", "lstm-rl", "5H"), cases=1000),
-            tb.Row("5H", "her-drl", "authors' release", "cached",
-                   ours={m: v for m, v in zip(pv.METRICS, (99.0, 1.0, 10.415, 0.025, 0.164))},
-                   ci={m: (v - 1, v + 1) for m, v in zip(pv.METRICS, (99.0, 1.0, 10.415, 0.025,
-                                                                       0.164))},
-                   paper=pv.paper_row("I", "her-drl", "5H"), cases=1000, note="a_b & 5%"),
-            tb.missing_row("5H", "her-drl", "ours", "not yet trained: python -m herdrl train",
-                           pv.paper_row("I", "her-drl", "5H"))]
-    return tb.Table("Table I: test", rows, notes=["ST2: 100 cases"]).mark_best()
+    rows = [tb.paper_table_row("5H", pv.paper_entry("I", "lstm-rl", "5H")),
+            _measured("5H", "lstm-rl", _values(95.5, 4.5, 10.167, 0.06, 0.162)),
+            tb.paper_table_row("5H", pv.paper_entry("I", "her-drl", "5H")),
+            _measured("5H", "her-drl", _values(99.0, 1.0, 10.415, 0.025, 0.164),
+                      notes=["a_b & 5%"]),
+            _measured("5H", "st2", _values(99.5, 0.5, 10.0, 0.01, 0.2), cases=100),
+            tb.missing_row("5H", "her-drl", "ours", "", "not yet trained",
+                           "not yet trained: python -m herdrl train")]
+    return tb.Table("Table I: test", rows, notes=["a table note"]).mark_best()
 
 
-def test_mark_best_per_column():
-    t = _table()
-    lstm, her, missing = t.rows
-    assert her.bold_ours["success_rate"] and not lstm.bold_ours["success_rate"]
-    assert her.bold_ours["collision_rate"] and lstm.bold_ours["nav_time"]
-    assert not missing.bold_ours["success_rate"]
-    # the paper's column is incomplete (LSTM-RL unknown): no paper value is bold
-    assert not any(her.bold_paper.values())
+def test_mark_best_per_source_and_fewer_cases_not_ranked():
+    paper_lstm, lstm, paper_her, her, st2, missing = _table().rows
+    assert her.best["success_rate"] and not lstm.best["success_rate"]
+    assert her.best["collision_rate"] and lstm.best["nav_time"]
+    # ST2's row has better numbers but only 100 cases: not ranked, and it says so
+    assert not any(st2.best.values())
+    assert any("100 cases only" in n for n in st2.notes)
+    assert not any(missing.best.values())
+    # the paper's rows are ranked among themselves, as printed
+    assert paper_her.best["success_rate"] and not paper_lstm.best["success_rate"]
+    assert paper_lstm.best["nav_time"] and paper_her.best["danger_frequency"]
 
 
-def test_paper_lookup():
+def test_paper_bold_marks_equal_the_papers():
+    """Our best-per-column rule, applied to the paper's own rows, gives the paper's bold."""
+    for table, key in (("I", lambda r: r.scenario), ("II", lambda r: r.scenario)):
+        entries = [r for r in pv.PAPER_ROWS if r.table == table]
+        rows = [tb.paper_table_row(key(e), e) for e in entries]
+        tb.Table("t", rows).mark_best()
+        for e, r in zip(entries, rows):
+            marked = {m for m, b in r.best.items() if b}
+            assert marked == set(e.bold), (table, e.scenario, e.method, marked, e.bold)
+
+
+def test_paper_values_complete_and_as_printed():
+    assert pv.missing_cells() == []
+    assert len([r for r in pv.PAPER_ROWS if r.table == "I"]) == 12
+    assert len([r for r in pv.PAPER_ROWS if r.table == "II"]) == 24
+    assert pv.printed("I", "her-drl", "5H", "success_rate") == "99"
     assert pv.paper_value("I", "her-drl", "5H", "success_rate") == 99.0
-    assert pv.paper_row("I", "her-drl", "5H2O") == dict(zip(pv.METRICS,
-                                                          (96.3, 3.5, 11.126, 0.02, 0.16)))
-    assert pv.paper_value("I", "lstm-rl", "5H", "nav_time") is None
+    assert pv.paper_row("I", "her-drl", "5H2O") == _values(96.3, 3.5, 11.126, 0.02, 0.16)
+    assert pv.paper_value("II", "lm-sarl", "8H2O", "danger_frequency") == 0.112
     assert pv.paper_value("I", "gat-drl", "5H2O", "success_rate") is None
-    assert pv.paper_value("II", "her-drl", "8H2O", "success_rate") is None
     assert pv.paper_value("I", "her-drl-nocate", "5H", "success_rate") is None  # no such row
-    with pytest.raises(KeyError):
+    assert pv.paper_value("II", "hor-drl", "5H3O", "success_rate") is None
+    with pytest.raises(KeyError, match="unknown metric"):
         pv.paper_value("I", "her-drl", "5H", "speed")
-    missing = pv.missing_cells()
-    assert ("I", "lstm-rl", "5H", "success_rate") in missing
-    assert not any(m[1] == "her-drl" and m[0] == "I" for m in missing)
-    assert set(pv.TABLE_II) == set(pv.TABLE_II_METHODS)
-    assert all(set(rows) == set(pv.TABLE_II_SCENARIOS) for rows in pv.TABLE_II.values())
+    with pytest.raises(KeyError, match="unknown table"):
+        pv.paper_value("III", "her-drl", "5H", "success_rate")
 
 
-def test_format_cell():
-    assert tb.format_cell(99.0, 98.7, (97.9, 99.3), digits=1) == "99.0 | 98.7 [97.9, 99.3] | -0.3"
-    assert tb.format_cell(None, 98.7, None, digits=1, bold_ours=True, style="md") == \
-        "– \\| **98.7** \\| –"
-    assert tb.format_cell(0.16, None, digits=3, style="tex") == "0.16 $|$ – $|$ –"
-    assert tb.format_cell(0.02, 0.0201, digits=3) == "0.02 | 0.020 | +0.000"
-    assert [tb.printed_digits(v) for v in (0.16, 99.0, 10.415, 3)] == [2, 1, 3, 1]
-    assert tb.format_cell(1.0, 1.0, digits=1) == "1.0 | 1.0 | +0.0"
+def test_paper_values_equal_the_shared_transcription(shared_dir):
+    found = 0
+    for name, table in (("table1.csv", "I"), ("table2.csv", "II")):
+        path = shared_dir / "paper" / name
+        if not path.is_file():
+            pytest.skip(f"no {path}")
+        for row in csv.DictReader(path.open()):
+            method = pv.PAPER_METHODS[row["method"]]
+            entry = pv.paper_entry(table, method, row["scenario"])
+            assert entry is not None, row
+            for column, metric in pv.PAPER_COLUMNS.items():
+                assert entry.printed[metric] == row[column], (row, metric)
+            assert entry.bold == {pv.PAPER_COLUMNS[c] for c in row["bold"].split()}
+            found += 1
+    assert found == len(pv.PAPER_ROWS) == 36
 
 
-def test_markdown_structure():
+def test_markdown_groups_rows_and_footnotes():
     text = tb.to_markdown(_table())
     lines = [ln for ln in text.splitlines() if ln.startswith("|")]
     widths = {len(re.findall(r"(?<!\\)\|", ln)) for ln in lines}
     assert len(widths) == 1  # same number of columns everywhere
-    assert "**99.0**" in text and "not available (not yet trained" in text
-    assert "- ST2: 100 cases" in text
+    assert "#### 5H" in text
+    assert "| LSTM-RL | paper |  | 95.5 | 4.5 | **10.167** | 0.06 | **0.16** |" in text
+    assert "| **99** | **1** |" in text  # the paper's digits, bold as in the paper
+    assert "**99.0**" in text  # ours, bold among the release's rows
+    assert "not yet trained" in text and "1. a_b & 5%" in text
+    assert "- a table note" in text
+    assert "[CI" not in text  # intervals live in the CSV
 
 
 def test_latex_structure():
@@ -151,24 +193,30 @@ def test_latex_structure():
     assert lines[1] == "\\begin{table*}[t]" and lines[-1] == "\\end{table*}"
     for cmd in ("\\toprule", "\\midrule", "\\bottomrule", "\\end{tabular}", "\\label{tab:one}"):
         assert cmd in lines
-    start = lines.index("\\begin{tabular}{ll r ccccc}")
-    body = lines[start + 1:lines.index("\\bottomrule")]
+    start = lines.index("\\begin{tabular}{ll r rrrrr}")
+    body = lines[start + 2:lines.index("\\bottomrule")]
     rows = [ln for ln in body if ln.endswith("\\\\") and not ln.startswith("\\multicolumn")]
-    for ln in rows[2:]:  # every data row has 3 + 5 columns: 7 unescaped '&'
-        assert len(re.findall(r"(?<!\\)&", ln)) == 7, ln
-    assert "\\textbf{99.0}" in tex
+    for ln in rows:
+        cols = 7 if "\\multicolumn{5}" not in ln else 3
+        assert len(re.findall(r"(?<!\\)&", ln)) == cols, ln
+    assert "\\textbf{99.0}" in tex and "\\textbf{99}" in tex
     assert "a\\_b \\& 5\\%" in tex  # notes escaped
     assert "\\emph{5H}" in tex
 
 
-def test_csv_and_plain_writers(tmp_path):
+def test_csv_keeps_every_number(tmp_path):
     paths = tb.write_table(_table(), tmp_path / "t1")
     rows = list(csv.DictReader(paths["csv"].open()))
-    assert [r["method"] for r in rows] == ["lstm-rl", "her-drl", "her-drl"]
-    assert float(rows[1]["success_rate_paper"]) == 99.0
-    assert float(rows[1]["success_rate_diff"]) == 0.0
-    assert rows[1]["success_rate_best"] == "True" and rows[2]["status"] == "not available"
-    assert rows[0]["success_rate_paper"] == ""
+    assert [r["source"] for r in rows[:2]] == ["paper", "authors' release"]
+    her = rows[3]
+    assert float(her["success_rate_paper"]) == 99.0
+    assert float(her["success_rate_diff"]) == 0.0
+    assert float(her["success_rate_ci_low"]) == 98.0
+    assert her["success_rate_best"] == "True" and rows[5]["status"] == "not yet trained"
+    assert rows[2]["success_rate"] == "99" and rows[2]["success_rate_diff"] == ""
+
+
+def test_plain_writer(tmp_path):
     p = tb.write_plain("Ablation", ["Setting", "A vs B", "dSR"], [["5H2O", "x vs y", "+1.0"]],
                        tmp_path / "abl", csv_rows=[{"setting": "5H2O", "d_sr": 1.0}])
     assert "| 5H2O | x vs y | +1.0 |" in p["md"].read_text()
@@ -176,3 +224,7 @@ def test_csv_and_plain_writers(tmp_path):
     assert math.isclose(float(next(csv.DictReader(p["csv"].open()))["d_sr"]), 1.0)
     ragged = tb.write_csv_rows([{"a": 1}, {"a": 2, "b": 3}], tmp_path / "ragged.csv")
     assert list(csv.DictReader(ragged.open())) == [{"a": "1", "b": ""}, {"a": "2", "b": "3"}]
+
+
+def test_printed_digits():
+    assert [tb.printed_digits(v) for v in (0.16, 99.0, 10.415, "99", "0.06")] == [2, 1, 3, 0, 2]
