@@ -9,6 +9,8 @@ authors_attention). Values must be plain data (str, int, float, bool, None, list
 from __future__ import annotations
 
 import json
+import re
+import warnings
 from pathlib import Path
 
 import torch
@@ -51,20 +53,78 @@ def save_checkpoint(path, model: nn.Module, meta: dict) -> Path:
     return path
 
 
-def read_checkpoint(path) -> dict:
-    """The raw payload {format, version, meta, state_dict} of a herdrl checkpoint."""
+ZIP_MAGIC = b"PK\x03\x04"  # torch.save's format since torch 1.6
+PICKLE_MAGIC = b"\x80"  # the legacy format starts with a pickle protocol opcode
+
+
+def load_torch_file(path, *, weights_only: bool = True, what: str = "herdrl checkpoint"):
+    """torch.load(path) on the CPU with every failure as one ValueError naming the file and the
+    reason (no traceback, none of torch's advice, no warnings). With weights_only=False (our
+    own training state, last.pt) only torch's zip format is accepted, so bytes that are not a
+    torch file are never unpickled."""
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"no checkpoint at {path}")
     try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:
-        raise ValueError(f"{path} is not a readable herdrl checkpoint: {err}") from err
+        with open(path, "rb") as fh:
+            head = fh.read(4)
+    except FileNotFoundError:
+        raise FileNotFoundError(f"no checkpoint at {path}") from None
+    except IsADirectoryError:
+        raise ValueError(f"{path} is a directory, not a {what} file") from None
+    except OSError as err:
+        raise ValueError(f"cannot read {path}: {err.strerror or err}") from None
+    if not head:
+        raise ValueError(f"{path} is not a {what} (empty file)")
+    if not (head == ZIP_MAGIC or (weights_only and head.startswith(PICKLE_MAGIC))):
+        raise ValueError(f"{path} is not a {what} (not a torch file: "
+                         + ("neither a zip archive nor a pickle)" if weights_only else
+                            "not a zip archive)"))
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return torch.load(path, map_location="cpu", weights_only=weights_only)
+    except Exception as err:  # noqa: BLE001 - torch raises many types; all mean "unreadable"
+        raise ValueError(f"{path} is not a readable {what} ({_load_failure(err, head)})") \
+            from None
+
+
+def _load_failure(err: Exception, head: bytes) -> str:
+    """A one-line reason for a failed torch.load, without torch's advice text."""
+    text = str(err)
+    if "Weights only load failed" in text:
+        found = re.search(r"Unsupported global: GLOBAL ([\w.]+)", text)
+        if found:
+            return ("it holds pickled Python objects that a weights-only load refuses, e.g. "
+                    + found.group(1))
+        found = re.search(r"WeightsUnpickler error:\s*(.*?)\s*(Check the documentation|$)",
+                          text, re.DOTALL)
+        why = " ".join(found.group(1).split())[:120] if found else ""
+        return "corrupt or not a torch file" + (f": {why}" if why else "")
+    if head == ZIP_MAGIC and ("PytorchStreamReader" in text or "zip" in text.lower()):
+        return "truncated or corrupt: its zip archive cannot be read"
+    if isinstance(err, EOFError):
+        return "truncated: the data ends early"
+    first = text.strip().splitlines()[0] if text.strip() else ""
+    first = first.split(". ")[0][:120]
+    return type(err).__name__ + (f": {first}" if first else "")
+
+
+def read_checkpoint(path) -> dict:
+    """The raw payload {format, version, meta, state_dict} of a herdrl checkpoint. Anything
+    else (a missing, empty, truncated or foreign file) is one ValueError / FileNotFoundError
+    naming the file and the reason."""
+    path = Path(path)
+    payload = load_torch_file(path)
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise ValueError(f"{path} is not a herdrl checkpoint (for the authors' released "
                          "state dicts use herdrl.authors.load_authors_model / import_authors)")
     if payload.get("version") != VERSION:
         raise ValueError(f"{path}: unsupported checkpoint version {payload.get('version')!r}")
+    meta = payload.get("meta")
+    missing = [k for k in REQUIRED_META if k not in meta] if isinstance(meta, dict) else ["meta"]
+    if not isinstance(payload.get("state_dict"), dict):
+        missing.append("state_dict")
+    if missing:
+        raise ValueError(f"{path} is not a complete herdrl checkpoint (it lacks {missing})")
     return payload
 
 
@@ -72,8 +132,14 @@ def load_checkpoint(path) -> tuple[nn.Module, dict]:
     """(model, meta): the model rebuilt from meta with build_model, weights loaded strictly."""
     payload = read_checkpoint(path)
     meta = payload["meta"]
-    options = {k: meta[k] for k in OPTIONS.get(meta["method"], ()) if k in meta}
-    model = build_model(meta["method"], meta["variant"], meta["humans"], meta["other_robots"],
-                        **options)
-    model.load_state_dict(payload["state_dict"], strict=True)
+    try:
+        options = {k: meta[k] for k in OPTIONS.get(meta["method"], ()) if k in meta}
+        model = build_model(meta["method"], meta["variant"], meta["humans"],
+                            meta["other_robots"], **options)
+        model.load_state_dict(payload["state_dict"], strict=True)
+    except (TypeError, KeyError, RuntimeError, ValueError) as err:
+        first = (str(err).strip().splitlines() or [""])[0][:160]
+        raise ValueError(f"{path}: its weights do not rebuild a {meta['method']} "
+                         f"{meta['variant']}-robot model ({type(err).__name__}: {first})") \
+            from None
     return model, meta

@@ -1,17 +1,25 @@
 """Command line: `python -m herdrl {cases,import-authors,evaluate,train,record} ...`.
 
-Bad input (scenario strings, case ranges, impossible placements) ends with one line
-`herdrl: error: ...` on stderr and exit status 2.
+Bad input (scenario strings, numbers, case ranges, impossible placements, output paths that
+cannot be written, unreadable checkpoints, --resume options that contradict the saved run) ends
+with one line `herdrl: error: ...` on stderr and exit status 2, before any work and with no file
+written. Ctrl-C ends with one line `herdrl: interrupted` and exit status 130; every file a
+command writes is written atomically (herdrl.atomic), so an interrupted command leaves the
+previous file or none, never part of one.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import sys
+import tempfile
 from dataclasses import replace
+from pathlib import Path
 
 from herdrl.config import HUMANS_AFTER_GOAL_CHOICES, EnvConfig, Scenario
-from herdrl.scenarios import PHASES, case_seed, generate_case
+from herdrl.scenarios import _CAPACITY, PHASES, case_seed, generate_case
 
 PROFILES = ("authors", "paper")
 
@@ -23,17 +31,42 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"herdrl: error: {message}\n")
 
 
-def _positive(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+def _integer(text: str, what: str, low: int, high: int | None = None) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = None
+    if value is None or value < low or (high is not None and value > high):
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
     return value
 
 
+def _positive(text: str) -> int:
+    return _integer(text, "a positive integer", 1)
+
+
 def _non_negative(text: str) -> int:
-    value = int(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return _integer(text, "an integer >= 0", 0)
+
+
+TORCH_SEED_MAX = 2**63 - 1
+
+
+def _torch_seed(text: str) -> int:
+    return _integer(text, f"an integer in 0..{TORCH_SEED_MAX}", 0, TORCH_SEED_MAX)
+
+
+SAFETY_SPACE_MAX = 10.0  # metres: the arena is 8 m across (and huge radii overflow float32)
+
+
+def _safety_space(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and 0.0 <= value <= SAFETY_SPACE_MAX):
+        raise argparse.ArgumentTypeError(
+            f"expected a finite number >= 0 (metres, at most {SAFETY_SPACE_MAX:g}), got {text!r}")
     return value
 
 
@@ -42,6 +75,10 @@ def _scenario(text: str) -> Scenario:
         return Scenario.parse(text)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _arg_error(flag: str, message: str) -> ValueError:
+    return ValueError(f"argument {flag}: {message}")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -74,39 +111,49 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--humans-after-goal", choices=HUMANS_AFTER_GOAL_CHOICES,
                     default=EnvConfig.humans_after_goal)
     ev.add_argument("--num-envs", type=_positive, default=64)
-    ev.add_argument("--safety-space", type=float, default=0.2,
+    ev.add_argument("--safety-space", type=_safety_space, default=0.2,
                     help="orca policy: extra clearance the robot keeps (m)")
-    ev.add_argument("--out", help="per-case CSV (a .json with config and summary is written "
-                                  "beside it)")
-    ev.add_argument("--torch-seed", type=int, default=0,
+    ev.add_argument("--out", help="per-case CSV, e.g. results/orca.csv (the .json with config "
+                                  "and summary is written beside it: results/orca.json)")
+    ev.add_argument("--torch-seed", type=_torch_seed, default=0,
                     help="seeds torch (only ST2 under the authors' profile draws: its dropout)")
     ev.add_argument("--no-progress", action="store_true")
 
-    tr = sub.add_parser("train", help="train a value network with the paper's DQN schedule")
+    tr = sub.add_parser(
+        "train", help="train a value network with the paper's DQN schedule",
+        description="Train a value network. With --resume the run in --out continues from its "
+                    "last.pt with the settings it was started with: --seed, --episodes, "
+                    "--num-envs, --profile, --humans-after-goal and --backward may be left out "
+                    "and, if given, must equal the saved values (a run cannot be extended: "
+                    "train a longer one in another --out); --threads, --val-workers and "
+                    "--checkpoint-every apply to the resumed process (they change no result "
+                    "but the speed or the resume points). Without a last.pt (a run stopped "
+                    "before its first checkpoint) --resume says so and starts from scratch.")
     tr.add_argument("--policy", required=True, help="method, e.g. her-drl, lm-sarl, st2")
     tr.add_argument("--scenario", type=_scenario, required=True, help="e.g. 5H, 5H2O")
-    tr.add_argument("--seed", type=_non_negative, default=0)
+    tr.add_argument("--seed", type=_non_negative, default=None, help="default 0")
     tr.add_argument("--episodes", type=_positive, default=None,
                     help="training episodes (default: 10000 single-robot, 15000 multi-robot)")
-    tr.add_argument("--num-envs", type=_positive, default=16)
-    tr.add_argument("--threads", type=_positive, default=1, help="torch threads")
-    tr.add_argument("--val-workers", type=int, choices=(0, 1), default=1,
-                    help="1: validate in a second process beside training (same results); "
-                         "0: in the training process")
+    tr.add_argument("--num-envs", type=_positive, default=None, help="default 16")
+    tr.add_argument("--threads", type=_positive, default=None, help="torch threads (default 1)")
+    tr.add_argument("--val-workers", type=int, choices=(0, 1), default=None,
+                    help="1 (default): validate in a second process beside training (same "
+                         "results); 0: in the training process")
     tr.add_argument("--backward", choices=("auto", "fused", "kernel", "autograd"),
-                    default="auto",
+                    default=None,
                     help="learning step (herdrl/updates.py): for HeR/HoR-DRL 'fused' (one "
-                         "compiled call; what 'auto' picks where torch exports BLAS sgemm_) or "
-                         "'kernel' (the same maths as torch ops, bitwise equal); or torch "
-                         "autograd")
-    tr.add_argument("--profile", choices=PROFILES, default="paper")
-    tr.add_argument("--humans-after-goal", choices=HUMANS_AFTER_GOAL_CHOICES,
-                    default=EnvConfig.humans_after_goal)
-    tr.add_argument("--checkpoint-every", type=_positive, default=100,
-                    help="episodes between last.pt checkpoints (resume points)")
+                         "compiled call; what 'auto', the default, picks where torch exports "
+                         "BLAS sgemm_) or 'kernel' (the same maths as torch ops, bitwise "
+                         "equal); or torch autograd")
+    tr.add_argument("--profile", choices=PROFILES, default=None, help="default paper")
+    tr.add_argument("--humans-after-goal", choices=HUMANS_AFTER_GOAL_CHOICES, default=None,
+                    help=f"default {EnvConfig.humans_after_goal}")
+    tr.add_argument("--checkpoint-every", type=_positive, default=None,
+                    help="episodes between last.pt checkpoints (resume points; default 100)")
     tr.add_argument("--out", default=None,
                     help="run folder (default data/runs/<scenario>/<policy>/seed<k>)")
-    tr.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    tr.add_argument("--resume", action="store_true",
+                    help="continue the run in OUT from OUT/last.pt (see above)")
     tr.add_argument("--no-progress", action="store_true")
 
     rec = sub.add_parser("record", help="record episodes as a rerun .rrd replay")
@@ -127,13 +174,87 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _check_range(phase: str, first: int, count: int) -> None:
-    case_seed(phase, first)
-    case_seed(phase, first + count - 1)
+def _check_range(phase: str, first: int, count: int, first_flag: str = "--first",
+                 count_flag: str = "--cases") -> None:
+    """Cases first..first+count-1 exist in `phase` (test and val: 1000 cases each)."""
+    capacity = _CAPACITY[phase]
+    have = f"out of range: the {phase} phase has {capacity} cases (ids 0..{capacity - 1})"
+    if first >= capacity:
+        raise _arg_error(first_flag, f"{have}, got {first}")
+    if first + count > capacity:
+        raise _arg_error(count_flag, f"{have}; from {first_flag} {first} at most "
+                                     f"{capacity - first} fit, got {count}")
+
+
+_NAME_MAX = 255
+
+
+def _path_problem(text: str, *, folder: bool = False) -> str | None:
+    """Why herdrl cannot write the file (folder=True: fill the folder) `text`, or None.
+
+    Checked before any work: the path is not a directory (a file) / not a file (a folder),
+    its nearest existing ancestor is a folder, the names fit, and a probe file can be created
+    (and is removed at once) in that folder, which catches permissions, read-only mounts and
+    pseudo file systems such as /sys whatever os.access says to root."""
+    if not text:
+        return "expected a path, got ''"
+    if "\0" in text:
+        return "a path cannot contain a NUL character"
+    path = Path(text)
+    last = text.rstrip("/").rsplit("/", 1)[-1] if text.rstrip("/") else ""
+    if not folder and (text.endswith("/") or last in ("", ".", "..")):
+        return f"{text!r} names a folder; expected a file path"
+    too_long = [n for n in path.parts if len(os.fsencode(n)) > _NAME_MAX]
+    if too_long:
+        return (f"file name too long ({len(os.fsencode(too_long[0]))} bytes, at most "
+                f"{_NAME_MAX}): '{too_long[0][:24]}...'")
+    existing = path
+    try:
+        if path.is_dir():
+            if not folder:
+                return f"{path} is a directory; expected a file path"
+            start = path
+        elif path.exists() or path.is_symlink():
+            if folder:
+                return f"{path} is a file, not a folder"
+            start = path.parent
+        else:
+            start = path.parent if not folder else path
+        existing = start
+        while not existing.exists():
+            if existing.is_symlink():
+                return f"{existing} is a broken symbolic link"
+            existing = existing.parent
+        if not existing.is_dir():
+            return f"{existing} is a file, not a folder"
+        fd, probe = tempfile.mkstemp(prefix=".herdrl-write-check.", dir=existing)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as err:
+        return f"cannot write to {existing} ({err.strerror or err})"
+    return None
+
+
+def _check_out(text: str, flag: str = "--out", *, folder: bool = False) -> None:
+    problem = _path_problem(text, folder=folder)
+    if problem:
+        raise _arg_error(flag, problem)
+
+
+def _check_results_out(text: str) -> None:
+    """evaluate --out: the per-case CSV, with the summary JSON beside it."""
+    _check_out(text)
+    path = Path(text)
+    if path.suffix.lower() == ".json":
+        raise _arg_error("--out", f"expected the per-case .csv path (the .json with config and "
+                                  f"summary is written beside it), got {text}")
+    summary = path.with_suffix(".json")
+    if summary.is_dir():
+        raise _arg_error("--out", f"{summary} (where the summary .json goes) is a directory")
 
 
 def cmd_cases(args) -> int:
-    _check_range(args.phase, args.first, args.count)
+    _check_range(args.phase, args.first, args.count, "--first", "--count")
     out = []
     for c in range(args.first, args.first + args.count):
         layout, _ = generate_case(args.scenario, case_seed(args.phase, c))
@@ -148,8 +269,6 @@ def _make_policy(args, cfg):
     if args.policy == "orca":
         from herdrl.orca_robot import OrcaRobotPolicy
 
-        if args.scenario is None:
-            raise ValueError("--policy orca needs --scenario")
         return (OrcaRobotPolicy(cfg, safety_space=args.safety_space, backend=args.backend),
                 {"safety_space": args.safety_space})
     import torch
@@ -158,7 +277,10 @@ def _make_policy(args, cfg):
 
     torch.set_num_threads(1)  # fastest on the 2-core project machines
     torch.manual_seed(args.torch_seed)
-    policy, meta = policy_from_checkpoint(args.checkpoint, args.profile)
+    try:
+        policy, meta = policy_from_checkpoint(args.checkpoint, args.profile)
+    except (ValueError, FileNotFoundError) as exc:
+        raise _arg_error("--checkpoint", str(exc)) from None
     trained = Scenario(meta["humans"], meta["other_robots"])
     args.scenario = args.scenario or trained
     if meta["method"] in ("her-drl", "her-drl-nocate", "hor-drl", "hor-drl-nocate") and \
@@ -177,6 +299,7 @@ def _make_policy(args, cfg):
 def cmd_import_authors(args) -> int:
     from herdrl.authors import import_authors
 
+    _check_out(args.out, folder=True)
     for path in import_authors(args.src, args.out):
         print(path)
     return 0
@@ -186,6 +309,10 @@ def cmd_evaluate(args) -> int:
     from herdrl.evaluate import format_summary, run_episodes, summarize, write_results
 
     _check_range(args.phase, args.first, args.cases)
+    if args.policy == "orca" and args.scenario is None:
+        raise _arg_error("--scenario", "required with --policy orca")
+    if args.out is not None:
+        _check_results_out(args.out)
     cfg = replace(EnvConfig(), humans_after_goal=args.humans_after_goal)
     policy, extra = _make_policy(args, cfg)
     generate_case(args.scenario, case_seed(args.phase, args.first), cfg)  # fail fast on placement
@@ -211,25 +338,37 @@ def cmd_evaluate(args) -> int:
 def cmd_train(args) -> int:
     from herdrl.train import train_cli
 
+    if args.out is not None:
+        _check_out(args.out, folder=True)
     return train_cli(args)
 
 
 def cmd_record(args) -> int:
     from herdrl.record import record_cli
 
+    _check_range(args.phase, args.case, 1, "--case", "--case")
+    _check_out(args.out)
     return record_cli(args)
 
 
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
-    from herdrl.evaluate import git_revision
-
-    git_revision()  # snapshot the code version before any long run
-    handler = {"cases": cmd_cases, "evaluate": cmd_evaluate,
-               "import-authors": cmd_import_authors, "train": cmd_train,
-               "record": cmd_record}[args.command]
     try:
+        args = build_parser().parse_args(argv)
+        from herdrl.evaluate import git_revision
+
+        git_revision()  # snapshot the code version before any long run
+        handler = {"cases": cmd_cases, "evaluate": cmd_evaluate,
+                   "import-authors": cmd_import_authors, "train": cmd_train,
+                   "record": cmd_record}[args.command]
         return handler(args)
     except (ValueError, FileNotFoundError) as exc:
-        sys.stderr.write(f"herdrl: error: {exc}\n")
+        sys.stderr.write(f"herdrl: error: {_one_line(exc)}\n")
         return 2
+    except KeyboardInterrupt as exc:  # Ctrl-C: atomic writes left no partial file
+        sys.stderr.write("herdrl: interrupted" + (f" ({_one_line(exc)})" if str(exc) else "")
+                         + "\n")
+        return 130
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split())

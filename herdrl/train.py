@@ -69,12 +69,12 @@ from tqdm import tqdm
 
 from herdrl.agent import FrameStackValuePolicy, ValuePolicy
 from herdrl.atomic import atomic_write
-from herdrl.checkpoints import save_checkpoint
-from herdrl.config import EnvConfig, Scenario
+from herdrl.checkpoints import FORMAT, load_torch_file, save_checkpoint
+from herdrl.config import TRAIN_CASE_CAPACITY, EnvConfig, Scenario
 from herdrl.env import VecCrowdEnv
 from herdrl.evaluate import git_revision, package_versions, run_episodes
 from herdrl.metrics import GAMMA, EpisodeRecorder, summarize
-from herdrl.models import FRAMES, build_model
+from herdrl.models import FRAMES, METHODS, build_model
 from herdrl.observation import ObservationSpec, current_rows
 from herdrl.updates import BACKWARDS, make_update, squeeze_frames
 
@@ -121,6 +121,9 @@ class TrainConfig:
                 raise ValueError(f"TrainConfig.{name} must be >= 1, got {getattr(self, name)}")
         if self.episodes >= TRAIN_CASES_PER_SEED:
             raise ValueError(f"at most {TRAIN_CASES_PER_SEED - 1} episodes per seed")
+        if not 0 <= self.seed <= max_train_seed(self.episodes):
+            raise ValueError(f"TrainConfig.seed must be in 0..{max_train_seed(self.episodes)} "
+                             f"(training cases run out), got {self.seed}")
         if not 1 <= self.val_cases <= 1000:
             raise ValueError(f"val_cases must be in 1..1000, got {self.val_cases}")
         if self.val_workers not in (0, 1):
@@ -141,6 +144,11 @@ class TrainConfig:
 
     def train_case(self, episode: int) -> int:
         return self.seed * TRAIN_CASES_PER_SEED + episode
+
+
+def max_train_seed(episodes: int) -> int:
+    """The largest seed whose training cases k * 10^6 + e, e < episodes, all exist."""
+    return (TRAIN_CASE_CAPACITY - episodes) // TRAIN_CASES_PER_SEED
 
 
 class ReplayBuffer:
@@ -260,6 +268,9 @@ def _worker_init(parent_pid: int) -> None:
         ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL))
     if os.getppid() != parent_pid:  # the trainer died before prctl took effect
         os._exit(0)
+    # Ctrl-C reaches the whole process group: the trainer handles it (one line, exit 130) and
+    # shuts this process down; here it would only print a traceback
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     # one thread: it has the second core to itself, and a forked child must not enter the
     # OpenMP pool its parent may have started (--threads > 1)
     torch.set_num_threads(1)
@@ -324,6 +335,7 @@ class Trainer:
         self._pending: list[list] = []  # [episode, weights, future] of unrecorded validations
         self._pool: ProcessPoolExecutor | None = None
         self._bar = None
+        self.saved_episode: int | None = None  # episode count in the last last.pt written
 
     # ---------------------------------------------------------------- learning
     def update(self) -> float:
@@ -503,7 +515,9 @@ class Trainer:
         atomic_write(path, lambda fh: fh.write((json.dumps(info, indent=2) + "\n").encode()))
 
     def save(self) -> None:
-        """Write last.pt atomically: everything needed to continue exactly from here."""
+        """Write last.pt atomically: everything needed to continue exactly from here. The new
+        file is written beside the old one and renamed over it once complete (herdrl.atomic),
+        so a crash while saving keeps the previous last.pt: at most one interval is lost."""
         state = {
             "config": asdict(self.cfg), "model": self.model.state_dict(),
             "target": self.target.state_dict(), "optimizer": self.optimizer.state_dict(),
@@ -518,18 +532,28 @@ class Trainer:
             "pending_validations": [(ep, snap) for ep, snap, _ in self._pending],
         }
         atomic_write(self.out / "last.pt", lambda fh: torch.save(state, fh))
+        self.saved_episode = self.finished
 
     @classmethod
-    def resume(cls, out_dir: Path, progress: bool = True) -> Trainer:
-        """The trainer saved in out_dir/last.pt (our own file: unpickled with weights_only=False).
-        best.pt, train_log.csv and val_log.csv are rewritten from it as training goes on."""
+    def resume(cls, out_dir: Path, progress: bool = True, state: dict | None = None,
+               **overrides) -> Trainer:
+        """The trainer saved in out_dir/last.pt (or `state`, from load_training_state). best.pt,
+        train_log.csv and val_log.csv are rewritten from it as training goes on. `overrides`
+        replace settings that change no result (RESUME_OVERRIDES: threads, val_workers,
+        checkpoint_every) for the resumed process."""
         out_dir = Path(out_dir)
+        unknown = set(overrides) - set(RESUME_OVERRIDES)
+        if unknown:
+            raise ValueError(f"a resumed run keeps its settings; only {RESUME_OVERRIDES} may "
+                             f"change, not {sorted(unknown)}")
+        if state is None:
+            state = load_training_state(out_dir / "last.pt")
         for stale in out_dir.glob(".*.tmp"):  # a write cut short by a kill; the file it was
             stale.unlink()  # replacing is intact
-        state = torch.load(out_dir / "last.pt", map_location="cpu", weights_only=False)
         cfg_dict = dict(state["config"])
         cfg_dict["env"] = _env_config(cfg_dict["env"])
         cfg_dict.setdefault("backward", "autograd")  # runs saved before the kernel existed
+        cfg_dict.update(overrides)
         trainer = cls(TrainConfig(**cfg_dict), out_dir, progress)
         trainer.model.load_state_dict(state["model"])
         trainer.target.load_state_dict(state["target"])
@@ -544,7 +568,30 @@ class Trainer:
         trainer.wall_before = state["wall_time"]
         trainer._pending = [[ep, snap, None] for ep, snap in state.get("pending_validations", [])]
         trainer.policy.__dict__.update(state["policy_state"])
+        trainer.saved_episode = trainer.finished
         return trainer
+
+
+# Settings a resumed run may change: they change no result, only the speed or the resume points.
+RESUME_OVERRIDES = ("threads", "val_workers", "checkpoint_every")
+_STATE_KEYS = ("config", "model", "target", "optimizer", "buffer", "numpy_rng", "torch_rng",
+               "env", "recorder", "finished", "started", "wall_time", "policy_state")
+
+
+def load_training_state(path: Path) -> dict:
+    """The contents of a last.pt (our own file: unpickled with weights_only=False, so only a
+    torch zip file is opened). A missing, empty, truncated or foreign file is one ValueError
+    (FileNotFoundError if missing) naming the file and the reason."""
+    state = load_torch_file(path, weights_only=False, what="herdrl training state")
+    if isinstance(state, dict) and state.get("format") == FORMAT:
+        raise ValueError(f"{path} is a model checkpoint (like best.pt), not a herdrl training "
+                         "state (last.pt)")
+    missing = [k for k in _STATE_KEYS if k not in state] if isinstance(state, dict) else None
+    if missing is None or missing:
+        raise ValueError(f"{path} is not a herdrl training state (last.pt)"
+                         + (f": it lacks {', '.join(missing[:3])}{', ...' * (len(missing) > 3)}"
+                            if missing else ""))
+    return state
 
 
 def _shown_path(path: Path) -> str:
@@ -576,28 +623,90 @@ def default_run_dir(method: str, scenario: str, seed: int) -> Path:
     return run_dir(method, scenario, seed)
 
 
+# train options that define a run: on --resume they may be left out or equal the saved value
+_RUN_OPTIONS = {"seed": "--seed", "episodes": "--episodes", "num_envs": "--num-envs",
+                "profile": "--profile", "backward": "--backward",
+                "humans_after_goal": "--humans-after-goal"}
+_PROCESS_OPTIONS = {"threads": "--threads", "val_workers": "--val-workers",
+                    "checkpoint_every": "--checkpoint-every"}
+_DEFAULTS = {"seed": 0, "num_envs": 16, "profile": "paper", "backward": "auto",
+             "humans_after_goal": EnvConfig.humans_after_goal, "threads": 1, "val_workers": 1,
+             "checkpoint_every": 100}
+
+
+def _given(args, name: str):
+    """The value of a train option, None when it was left out."""
+    return getattr(args, name, None)
+
+
+def _check_resume_options(args, out: Path, saved: dict) -> None:
+    """Every run-defining option given with --resume equals the run's saved value."""
+    saved = dict(saved)
+    saved["humans_after_goal"] = saved["env"]["humans_after_goal"]
+    saved.setdefault("backward", "autograd")
+    if saved["method"] != args.policy or saved["scenario"] != str(args.scenario):
+        raise ValueError(f"{out}/last.pt is a {saved['method']} {saved['scenario']} run, not "
+                         f"{args.policy} {args.scenario}")
+    for name, flag in _RUN_OPTIONS.items():
+        value = _given(args, name)
+        if value is not None and value != saved[name]:
+            raise ValueError(
+                f"argument {flag}: the run in {out} was started with {flag} {saved[name]}; "
+                f"--resume continues it with its saved settings (leave {flag} out, or train "
+                f"with {flag} {value} in another --out)")
+
+
 def train_cli(args) -> int:
-    """`python -m herdrl train ...` (see herdrl/cli.py for the options)."""
+    """`python -m herdrl train ...` (see herdrl/cli.py for the options). Options left out are
+    None: a new run takes the defaults, a resumed one its saved settings."""
+    if args.policy not in METHODS:
+        raise ValueError(f"argument --policy: unknown method '{args.policy}': expected one of "
+                         f"{', '.join(METHODS)}")
+    seed = _given(args, "seed")
     out = Path(args.out) if args.out else default_run_dir(args.policy, str(args.scenario),
-                                                          args.seed)
-    if args.resume and (out / "last.pt").exists():
-        trainer = Trainer.resume(out, progress=not args.no_progress)
-        if trainer.cfg.method != args.policy or trainer.cfg.scenario != str(args.scenario):
-            raise ValueError(f"{out}/last.pt is a {trainer.cfg.method} {trainer.cfg.scenario} "
-                             f"run, not {args.policy} {args.scenario}")
+                                                          seed or 0)
+    last = out / "last.pt"
+    if args.resume and last.exists():
+        try:
+            state = load_training_state(last)
+        except (ValueError, FileNotFoundError) as exc:
+            raise ValueError(f"argument --resume: {exc}") from None
+        _check_resume_options(args, out, state["config"])
+        overrides = {name: _given(args, name) for name in _PROCESS_OPTIONS
+                     if _given(args, name) is not None}
+        trainer = Trainer.resume(out, progress=not args.no_progress, state=state, **overrides)
+        del state
         print(f"resuming {out} at episode {trainer.finished}/{trainer.cfg.episodes}")
     else:
-        if (out / "last.pt").exists() or (out / "train_log.csv").exists():
+        if args.resume:
+            print(f"no checkpoint at {last}: training starts from scratch")
+        elif last.exists() or (out / "train_log.csv").exists():
             raise ValueError(f"{out} already holds a run; pass --resume to continue it or "
                              "--out for a new folder")
-        env = replace(EnvConfig(), humans_after_goal=args.humans_after_goal)
-        cfg = TrainConfig(method=args.policy, scenario=str(args.scenario), seed=args.seed,
-                          episodes=args.episodes, num_envs=args.num_envs, profile=args.profile,
-                          checkpoint_every=args.checkpoint_every, threads=args.threads,
-                          backward=getattr(args, "backward", "auto"),
-                          val_workers=getattr(args, "val_workers", 1), env=env)
+        opts = {name: _given(args, name) if _given(args, name) is not None else default
+                for name, default in _DEFAULTS.items()}
+        episodes = _given(args, "episodes")
+        sc = Scenario.parse(args.scenario)
+        if episodes is not None and episodes >= TRAIN_CASES_PER_SEED:
+            raise ValueError(f"argument --episodes: expected at most "
+                             f"{TRAIN_CASES_PER_SEED - 1} (the training cases of one seed), "
+                             f"got {episodes}")
+        top = max_train_seed(episodes or (15_000 if sc.multi_robot else 10_000))
+        if opts["seed"] > top:
+            raise ValueError(f"argument --seed: expected an integer in 0..{top} (seed k trains "
+                             f"on cases k * 10^6 + episode), got {opts['seed']}")
+        env = replace(EnvConfig(), humans_after_goal=opts["humans_after_goal"])
+        cfg = TrainConfig(method=args.policy, scenario=str(sc), seed=opts["seed"],
+                          episodes=episodes, num_envs=opts["num_envs"], profile=opts["profile"],
+                          checkpoint_every=opts["checkpoint_every"], threads=opts["threads"],
+                          backward=opts["backward"], val_workers=opts["val_workers"], env=env)
         trainer = Trainer(cfg, out, progress=not args.no_progress)
-    trainer.run()
+    try:
+        trainer.run()
+    except KeyboardInterrupt:
+        where = (f"{last} holds episode {trainer.saved_episode}: continue with --resume"
+                 if trainer.saved_episode is not None else "no checkpoint was written yet")
+        raise KeyboardInterrupt(where) from None
     print(f"{trainer.finished} episodes in {trainer.wall_time():.0f} s; best validation "
           f"average return {trainer.best_return:.4f} at episode {trainer.best_episode}: "
           f"{out / 'best.pt'}")

@@ -33,11 +33,12 @@ def test_cases_json(capsys):
     (["cases", "--scenario", "0H0O"], "scenario '0H0O' has no humans: expected '<h>H'"),
     (["cases", "--scenario=-1H2O"], "cannot parse scenario '-1H2O'"),
     (["cases", "--scenario", "5H2O", "--first", "999", "--count", "2"], "out of range"),
-    (["cases", "--scenario", "5H2O", "--count", "0"], "must be >= 1"),
+    (["cases", "--scenario", "5H2O", "--count", "0"], "argument --count: expected a positive integer, got '0'"),
     (["cases", "--scenario", "5H40O"], "cannot be placed"),
     (["evaluate", "--policy", "orca", "--scenario", "5H", "--cases", "1001"], "out of range"),
     (["evaluate", "--policy", "sarl", "--scenario", "5H"], "invalid choice"),
-    (["evaluate", "--policy", "orca", "--scenario", "5H", "--num-envs", "-3"], "must be >= 1"),
+    (["evaluate", "--policy", "orca", "--scenario", "5H", "--num-envs", "-3"],
+     "argument --num-envs: expected a positive integer, got '-3'"),
 ])
 def test_bad_input_gives_one_line_error(capsys, args, message):
     with pytest.raises(SystemExit) as exc:
