@@ -4,6 +4,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -320,6 +321,138 @@ def test_resume_of_a_finished_run_is_a_no_op(tmp_path):
     assert resumed.cfg.env.humans_after_goal == "stop"
     resumed.run()
     assert log_rows(tmp_path) == before and resumed.finished == 4
+
+
+def _train_main(capsys, *args):
+    code = cli.main(["train", "--policy", "her-drl", "--scenario", "3H1O", "--no-progress",
+                     *args])
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory) -> Path:
+    """A finished 4-episode run (seed 0, 3 envs); tests that change it work on a copy."""
+    out = tmp_path_factory.mktemp("finished")
+    Trainer(tiny(episodes=4), out, progress=False).run()
+    return out
+
+
+def _no_training(seen: dict):
+    """A stand-in for Trainer.run: notes the trainer's settings and trains nothing."""
+    def run(self):
+        seen.update(cfg=self.cfg, finished=self.finished)
+        self._clock = time.perf_counter()
+    return run
+
+
+def _snapshot(folder: Path) -> dict:
+    return {p.name: p.read_bytes() for p in sorted(folder.iterdir())}
+
+
+@pytest.mark.parametrize("flags,saved", [
+    (["--seed", "3"], "--seed 0"),
+    (["--episodes", "80"], "--episodes 4"),
+    (["--num-envs", "5"], "--num-envs 3"),
+    (["--humans-after-goal", "stop"], "--humans-after-goal new-goal"),
+    (["--backward", "autograd"], "--backward auto"),
+    (["--profile", "authors"], "--profile paper"),
+])
+def test_resume_refuses_options_that_contradict_the_saved_run(finished_run, capsys, flags,
+                                                               saved):
+    before = _snapshot(finished_run)
+    code, out, err = _train_main(capsys, "--out", str(finished_run), "--resume", *flags)
+    assert code == 2 and out == ""
+    assert err.startswith(f"herdrl: error: argument {flags[0]}: the run in {finished_run} was "
+                          f"started with {saved}; --resume continues it with its saved "
+                          f"settings (leave {flags[0]} out") and err.count("\n") == 1
+    assert _snapshot(finished_run) == before
+
+
+def test_resume_accepts_the_saved_values_and_applies_process_options(finished_run, tmp_path,
+                                                                      capsys, monkeypatch):
+    out = tmp_path / "run"
+    shutil.copytree(finished_run, out)
+    seen = {}
+    monkeypatch.setattr(Trainer, "run", _no_training(seen))
+    code, stdout, err = _train_main(capsys, "--out", str(out), "--resume", "--seed", "0",
+                                    "--episodes", "4", "--num-envs", "3",
+                                    "--checkpoint-every", "7", "--val-workers", "0")
+    assert code == 0 and err == "" and stdout.startswith(f"resuming {out} at episode 4/4\n")
+    cfg = seen["cfg"]
+    assert (cfg.seed, cfg.episodes, cfg.num_envs) == (0, 4, 3)
+    assert (cfg.checkpoint_every, cfg.val_workers) == (7, 0)  # were 4 and 1
+
+
+def test_resume_without_a_checkpoint_says_it_starts_from_scratch(tmp_path, capsys,
+                                                                 monkeypatch):
+    seen = {}
+    monkeypatch.setattr(Trainer, "run", _no_training(seen))
+    out = tmp_path / "run"
+    code, stdout, err = _train_main(capsys, "--out", str(out), "--resume", "--seed", "2",
+                                    "--episodes", "10")
+    assert code == 0 and err == ""
+    assert stdout.splitlines()[0] == (f"no checkpoint at {out / 'last.pt'}: training starts "
+                                      "from scratch")
+    assert (seen["cfg"].seed, seen["cfg"].episodes, seen["finished"]) == (2, 10, 0)
+
+
+@pytest.mark.parametrize("damage,reason", [
+    ("empty", "is not a herdrl training state (empty file)"),
+    ("garbage", "is not a herdrl training state (not a torch file: not a zip archive)"),
+    ("truncated", ("is not a readable herdrl training state (truncated or corrupt: its zip "
+                  "archive cannot be read)")),
+    ("best.pt", "is a model checkpoint (like best.pt), not a herdrl training state (last.pt)"),
+])
+def test_a_last_pt_that_does_not_load_is_one_line(finished_run, tmp_path, capsys, damage,
+                                                  reason):
+    out = tmp_path / "run"
+    shutil.copytree(finished_run, out)
+    last = out / "last.pt"
+    data = last.read_bytes()
+    last.write_bytes({"empty": b"", "garbage": bytes(range(256)) * 4,
+                      "truncated": data[:len(data) // 2],
+                      "best.pt": (out / "best.pt").read_bytes()}[damage])
+    before = _snapshot(out)
+    code, stdout, err = _train_main(capsys, "--out", str(out), "--resume")
+    assert code == 2 and stdout == ""
+    assert err == f"herdrl: error: argument --resume: {last} {reason}\n"
+    assert "weights_only" not in err and _snapshot(out) == before
+
+
+def test_a_crash_while_saving_keeps_the_previous_last_pt(tmp_path, monkeypatch):
+    trainer = Trainer(tiny(episodes=4, val_workers=0), tmp_path, progress=False)
+    trainer.run()
+    before = (tmp_path / "last.pt").read_bytes()
+
+    def dying_save(obj, fh):  # killed half-way through writing the new last.pt
+        fh.write(before[:1000])
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(torch, "save", dying_save)
+    with pytest.raises(KeyboardInterrupt):
+        trainer.save()
+    monkeypatch.undo()
+    assert (tmp_path / "last.pt").read_bytes() == before
+    assert not list(tmp_path.glob(".*.tmp"))
+    assert Trainer.resume(tmp_path, progress=False).finished == 4
+
+
+@pytest.mark.parametrize("flags,message", [
+    (["--seed", "5000"], ("argument --seed: expected an integer in 0..4294 (seed k trains on "
+                         "cases k * 10^6 + episode), got 5000")),
+    (["--episodes", "1000000"], "argument --episodes: expected at most 999999"),
+    (["--seed", "-1"], "argument --seed: expected an integer >= 0, got '-1'"),
+    (["--checkpoint-every", "x"], ("argument --checkpoint-every: expected a positive integer, "
+                                  "got 'x'")),
+])
+def test_train_rejects_bad_values_before_any_work(tmp_path, capsys, flags, message):
+    with pytest.raises(SystemExit) as exc:
+        sys.exit(cli.main(["train", "--policy", "her-drl", "--scenario", "3H1O",
+                           "--out", str(tmp_path / "run"), "--no-progress", *flags]))
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and err.startswith(f"herdrl: error: {message}")
+    assert err.count("\n") == 1 and not list(tmp_path.iterdir())
 
 
 TIMING = ROOT / "data" / "runs" / "timing"
