@@ -228,3 +228,43 @@ def test_plain_writer(tmp_path):
 
 def test_printed_digits():
     assert [tb.printed_digits(v) for v in (0.16, 99.0, 10.415, "99", "0.06")] == [2, 1, 3, 0, 2]
+
+
+def _compile(tex_files, tmp_path):
+    import shutil
+    import subprocess
+
+    if shutil.which("pdflatex") is None:
+        pytest.skip("pdflatex is not installed (Debian: texlive-latex-base "
+                    "texlive-latex-recommended; .ci/run installs them)")
+    body = "\n".join(f"\\input{{{p.name}}}\n\\clearpage" for p in tex_files)
+    doc = tmp_path / "doc.tex"
+    doc.write_text("\\documentclass{article}\n\\usepackage[T1]{fontenc}\n"
+                   "\\usepackage[utf8]{inputenc}\n\\usepackage{booktabs}\n"
+                   "\\usepackage[margin=1cm,landscape]{geometry}\n\\begin{document}\n"
+                   f"{body}\n\\end{{document}}\n")
+    run = subprocess.run(["pdflatex", "-interaction=nonstopmode", "-halt-on-error", doc.name],
+                         cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stdout[-3000:]
+    assert (tmp_path / "doc.pdf").stat().st_size > 1000
+
+
+def test_latex_compiles_with_pdflatex(tmp_path):
+    paths = tb.write_table(_table(), tmp_path / "t1", label="tab:t1")
+    plain = tb.write_plain("Ablation & more", ["Setting", "A vs B", "dSR"],
+                           [["5H2O", "x vs y", "+1.0 [−0.5, +2.0]"]], tmp_path / "abl",
+                           notes=["d = A − B; 95 % CI"])
+    _compile([paths["tex"], plain["tex"]], tmp_path)
+
+
+def test_committed_latex_tables_compile(tmp_path):
+    import shutil
+
+    from herdrl.registry import ROOT
+
+    files = [ROOT / "paper_figures" / f"{n}.tex" for n in ("table1", "table2", "ablation")]
+    if not all(f.is_file() for f in files):
+        pytest.skip("paper_figures/*.tex not generated")
+    for f in files:
+        shutil.copy(f, tmp_path / f.name)
+    _compile([tmp_path / f.name for f in files], tmp_path)
