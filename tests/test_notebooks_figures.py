@@ -80,7 +80,7 @@ def test_trajectories_notebook_clean_clone(tmp_path, kernel_name):
     out = tmp_path / "figs"
     run_notebook("trajectories", tmp_path, kernel_name, case=3, smoke=True,
                  methods=["orca", "her-drl", "st2", "her-drl-nocate"],
-                 output_dir=str(out), runs_dir=str(tmp_path / "no_runs"),
+                 out_dir=str(out), runs_dir=str(tmp_path / "no_runs"),
                  authors_checkpoints_dir=str(tmp_path / "no_checkpoints"))
     for variant in ("single", "multi"):
         assert_real_png(out / f"figure5_{variant}.png")
@@ -102,7 +102,7 @@ def test_training_curves_notebook(tmp_path, kernel_name):
     authors = _shared_path() / "authors_release"  # absent on a clean clone: a note instead
     out = tmp_path / "figs"
     executed = run_notebook("training_curves", tmp_path, kernel_name, runs_dir=str(runs),
-                            authors_dir=str(authors), output_dir=str(out), smoke=True)
+                            authors_dir=str(authors), out_dir=str(out), smoke=True)
     assert "2 run(s) of ours under" in executed.read_text()
     for variant in ("single", "multi"):
         assert_real_png(out / f"training_curves_{variant}.png")
@@ -114,7 +114,7 @@ def test_training_curves_notebook_without_anything(tmp_path, kernel_name):
     out = tmp_path / "figs"
     executed = run_notebook("training_curves", tmp_path, kernel_name,
                             runs_dir=str(tmp_path / "none"),
-                            authors_dir=str(tmp_path / "no_authors"), output_dir=str(out),
+                            authors_dir=str(tmp_path / "no_authors"), out_dir=str(out),
                             smoke=True)
     for variant in ("single", "multi"):
         assert (out / f"training_curves_{variant}.png").is_file()
