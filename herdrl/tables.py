@@ -147,6 +147,8 @@ class Table:
         for rows in peers.values():
             most = max((r.cases or 0) for r in rows)
             ranked = [r for r in rows if r.is_paper or (r.values and r.cases == most)]
+            if len(ranked) < 2:  # a lone row is not the best of anything
+                ranked = []
             for r in rows:
                 if r.values and not r.is_paper and r.cases != most:
                     r.notes.append(f"{r.cases} cases only: not ranked against the "
@@ -373,7 +375,8 @@ def evaluation_rows(group: str, method: str, variant: str, scenario: str, *, tab
             if source == "ours" and not expect_ours:
                 continue
             what = "not yet trained" if source == "ours" else "not imported"
-            command = registry.produce_command(method, variant, source)
+            command = (registry.produce_command(method, variant, source) if source != "ours"
+                       else "make train POLICY=<method> SCENARIO=<5H|5H2O> SEED=<k>")
             rows.append(missing_row(group, method, label, "", what, f"{what}: {command}",
                                     paper))
             log(f"{label} {method} {variant} {scenario}: {what}")
