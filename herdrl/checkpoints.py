@@ -5,9 +5,15 @@ File = torch.save({"format": "herdrl-checkpoint", "version": 1, "meta": meta,
 method, variant, humans, other_robots, profile (observation profile: "paper" | "authors") and
 source (where the weights came from), plus the method's constructor options (e.g. st2's
 authors_attention). Values must be plain data (str, int, float, bool, None, lists, dicts).
+`source` is recorded relative to the project (herdrl.paths), never as a machine's path.
+
+`content_hash` identifies a checkpoint by what it computes: its tensors (names, dtypes, shapes,
+bytes) and its meta less `source`, so the same weights imported from another folder, or saved
+by another torch version, keep their hash (the results cache is keyed by it).
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import re
 import warnings
@@ -22,6 +28,8 @@ from herdrl.models import OPTIONS, build_model
 FORMAT = "herdrl-checkpoint"
 VERSION = 1
 REQUIRED_META = ("method", "variant", "humans", "other_robots", "profile", "source")
+HASH_SCHEME = "herdrl-content-v1"  # what content_hash digests (see there)
+UNHASHED_META = ("source",)  # where the weights came from, not what they are
 
 
 def _complete_meta(model: nn.Module, meta: dict) -> dict:
@@ -106,6 +114,21 @@ def _load_failure(err: Exception, head: bytes) -> str:
     first = text.strip().splitlines()[0] if text.strip() else ""
     first = first.split(". ")[0][:120]
     return type(err).__name__ + (f": {first}" if first else "")
+
+
+def content_hash(payload: dict) -> str:
+    """First 16 hex digits of the sha256 of a checkpoint payload's content (read_checkpoint's
+    dict): HASH_SCHEME, the meta less UNHASHED_META as sorted JSON, then per tensor in name
+    order its name, dtype, shape and raw bytes (little-endian, C order). Independent of the
+    file's bytes (torch's zip layout) and of where it was imported from."""
+    digest = hashlib.sha256(HASH_SCHEME.encode() + b"\0")
+    meta = {k: v for k, v in payload["meta"].items() if k not in UNHASHED_META}
+    digest.update(json.dumps(meta, sort_keys=True, separators=(",", ":")).encode() + b"\0")
+    for name in sorted(payload["state_dict"]):
+        tensor = payload["state_dict"][name].detach().cpu().contiguous()
+        digest.update(f"{name}\0{tensor.dtype}\0{list(tensor.shape)}\0".encode())
+        digest.update(tensor.reshape(-1).view(torch.uint8).numpy().tobytes())
+    return digest.hexdigest()[:16]
 
 
 def read_checkpoint(path) -> dict:
