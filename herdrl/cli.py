@@ -253,11 +253,19 @@ def _check_results_out(text: str) -> None:
         raise _arg_error("--out", f"{summary} (where the summary .json goes) is a directory")
 
 
+def _placed(scenario: Scenario, phase: str, case: int, cfg: EnvConfig | None = None):
+    """generate_case, a scenario that cannot be placed being an error of --scenario."""
+    try:
+        return generate_case(scenario, case_seed(phase, case), cfg)
+    except ValueError as exc:
+        raise _arg_error("--scenario", str(exc)) from None
+
+
 def cmd_cases(args) -> int:
     _check_range(args.phase, args.first, args.count, "--first", "--count")
     out = []
     for c in range(args.first, args.first + args.count):
-        layout, _ = generate_case(args.scenario, case_seed(args.phase, c))
+        layout, _ = _placed(args.scenario, args.phase, c)
         out.append({"case": c, "phase": args.phase, **layout.to_json()})
     json.dump({"scenario": str(args.scenario), "cases": out}, sys.stdout, indent=1)
     sys.stdout.write("\n")
@@ -315,7 +323,7 @@ def cmd_evaluate(args) -> int:
         _check_results_out(args.out)
     cfg = replace(EnvConfig(), humans_after_goal=args.humans_after_goal)
     policy, extra = _make_policy(args, cfg)
-    generate_case(args.scenario, case_seed(args.phase, args.first), cfg)  # fail fast on placement
+    _placed(args.scenario, args.phase, args.first, cfg)  # fail fast on placement
     case_ids = range(args.first, args.first + args.cases)
     records = run_episodes(policy, args.scenario, case_ids, phase=args.phase,
                            num_envs=args.num_envs, config=cfg, orca_backend=args.backend,
