@@ -248,3 +248,15 @@ def test_atomic_writers_leave_the_old_file_or_the_new_one(tmp_path):
     long_name = tmp_path / ("y" * 250)  # the temp name stays within NAME_MAX
     atomic_write_text(long_name, "x")
     assert long_name.read_text() == "x" and len(_files(tmp_path)) == 4
+
+
+def test_a_read_only_mount_is_refused_up_front(capsys, tmp_path, monkeypatch):
+    import errno
+    import tempfile
+
+    def read_only(*args, **kwargs):  # what creating a file on a read-only mount raises
+        raise OSError(errno.EROFS, "Read-only file system")
+
+    monkeypatch.setattr(tempfile, "mkstemp", read_only)
+    assert _error_line(capsys, [*EVAL, "--out", str(tmp_path / "r.csv")]) == (
+        f"argument --out: cannot write to {tmp_path} (Read-only file system)")
