@@ -21,6 +21,7 @@ from torch import nn
 
 from herdrl.checkpoints import save_checkpoint
 from herdrl.models import METHODS, VARIANTS, build_model, check_names
+from herdrl.paths import portable_path
 
 log = logging.getLogger(__name__)
 
@@ -185,7 +186,8 @@ def import_authors(src, out_dir) -> list[Path]:
 
     Writes out_dir/<single|multi>/<Folder>.pt (meta: method, variant, humans, other_robots,
     profile="authors", source, authors_folder; st2 also authors_attention=True) and returns
-    the written paths. Models absent from `src` (the repository's HEAD deleted the HeR folders)
+    the written paths. `source` names the .pth file from `src`'s own name on
+    (authors_release/multi/HeR_DRL/best_val.pth), or relative to the project inside it. Models absent from `src` (the repository's HEAD deleted the HeR folders)
     are skipped with a warning; finding none is an error.
     """
     src, out_dir = Path(src), Path(out_dir)
@@ -199,7 +201,7 @@ def import_authors(src, out_dir) -> list[Path]:
         model = load_authors_model(path, method, variant)
         meta = {"method": method, "variant": variant, "humans": AUTHORS_HUMANS,
                 "other_robots": AUTHORS_OTHER_ROBOTS[variant], "profile": "authors",
-                "source": str(path.resolve()), "authors_folder": folder,
+                "source": portable_path(path, base=src), "authors_folder": folder,
                 **AUTHORS_OPTIONS.get(method, {})}
         written.append(save_checkpoint(out_dir / variant / f"{folder}.pt", model, meta))
     if not written:

@@ -113,7 +113,9 @@ def write_results(records: list[EpisodeRecord], path: Path | str, metadata: dict
                   config: EnvConfig | None = None) -> dict:
     """Write `path` (one CSV row per case) and `path` with suffix .json (metadata, the full
     config, git hash, package versions and the summary), each atomically (herdrl.atomic), the
-    CSV first. Returns the summary."""
+    CSV first. Paths in `metadata` are recorded without the machine's part (herdrl.paths.scrub:
+    relative to the project, or from a known folder such as authors_release/ on). Returns the
+    summary."""
     path = Path(path)
     if path.suffix.lower() == ".json":
         raise ValueError(f"{path}: the per-case results path must not end in .json (the .json "
@@ -125,7 +127,9 @@ def write_results(records: list[EpisodeRecord], path: Path | str, metadata: dict
     writer.writeheader()
     for rec in records:
         writer.writerow(rec.as_row())
-    meta = dict(metadata)
+    from herdrl.paths import scrub
+
+    meta = scrub(dict(metadata))
     meta.update(config=asdict(cfg), git=git_revision(), versions=package_versions(),
                 summary=summary, results_csv=path.name)
     text = json.dumps(meta, indent=2, default=float) + "\n"

@@ -89,8 +89,19 @@ def _parse_index_key(ikey: str) -> tuple[str, str, str, int | None] | None:
 
 
 def cached_entries(directory: Path | None = None) -> list[CachedEntry]:
-    """Every cached evaluation of a checkpoint the cache's index knows, sorted."""
-    directory = Path(directory) if directory else rc.cache_dir()
+    """Every cached evaluation of a checkpoint the cache's index knows, sorted (without
+    `directory`: those of every folder the cache reads, rc.read_dirs(), once each)."""
+    directories = [Path(directory)] if directory else rc.read_dirs()
+    out = []
+    for folder in directories:
+        for entry in _entries_in(folder):
+            if entry not in out:
+                out.append(entry)
+    return sorted(out, key=lambda e: (e.method, e.variant, e.source, e.seed or -1,
+                                      e.humans_after_goal, e.scenario, e.first))
+
+
+def _entries_in(directory: Path) -> list[CachedEntry]:
     out = []
     for ikey, info in rc.read_index(directory)["checkpoints"].items():
         parsed = _parse_index_key(ikey)
@@ -107,8 +118,7 @@ def cached_entries(directory: Path | None = None) -> list[CachedEntry]:
             out.append(CachedEntry(*parsed, key["scenario"], key["profile"], key["backend"],
                                    key["humans_after_goal"], key["phase"], int(key["first"]),
                                    int(key["cases"]), sha))
-    return sorted(out, key=lambda e: (e.method, e.variant, e.source, e.seed or -1,
-                                      e.humans_after_goal, e.scenario, e.first))
+    return out
 
 
 def _scenario_order(name: str) -> tuple[int, int]:

@@ -20,7 +20,7 @@ ANCHORS = ("authors_release", "data/runs", "data/checkpoints", "data/results", "
            "notebooks")
 # an absolute POSIX path inside a text: '/' + at least two components, not part of a URL or
 # of a relative path (nothing path-like right before the slash)
-ABSOLUTE = re.compile(r"(?<![\w.~:/\\-])/(?:[\w.+@-]+/)+[\w.+@-]*")
+ABSOLUTE = re.compile(r"(?<![\w.~:/\\+}-])/(?:[\w.+@-]+/)+[\w.+@-]*")
 
 
 def _inside(path: Path, base: Path) -> str | None:

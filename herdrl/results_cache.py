@@ -4,8 +4,13 @@
 
 An entry is the per-case CSV and the JSON that `herdrl.evaluate.write_results` writes, named
 `<sha>_<scenario>_<profile>_<backend>_<humans after goal>_<phase><first>-<last>[...].csv` under
-`data/results/cache/` (committed; HERDRL_CACHE_DIR moves it). The key is the first 16 hex
-digits of the checkpoint file's sha256 plus scenario, observation profile, ORCA backend,
+`data/results/cache/` (committed; HERDRL_CACHE_DIR moves it, and HERDRL_CACHE_READ adds
+folders, os.pathsep-separated, that are read but never written: exploratory runs of
+`herdrl.reproduce` write to the git-ignored `results/cache/` and still read the committed
+cache). The key is the checkpoint's content hash (`herdrl.checkpoints.content_hash`: the first
+16 hex digits of the sha256 of its tensors and its meta less `source`, so a re-import from
+another folder keeps it; index.json records the scheme as `hash_scheme`) plus scenario,
+observation profile, ORCA backend,
 humans-after-goal setting, phase and case range; ST2 under the authors' profile keeps its
 dropout on at test time, so its key adds the torch seed and the number of environments (both
 change which dropout masks a case sees).
@@ -37,12 +42,16 @@ from pathlib import Path
 from unittest import mock
 
 from herdrl import registry
+from herdrl.checkpoints import HASH_SCHEME
 from herdrl.config import EnvConfig, Scenario
 from herdrl.metrics import EpisodeRecord, summarize
+from herdrl.paths import portable_path, scrub
 from herdrl.registry import ROOT, CheckpointRef
 
 DEFAULT_CACHE_DIR = ROOT / "data" / "results" / "cache"
+LOCAL_CACHE_DIR = ROOT / "results" / "cache"  # exploratory runs (git-ignored)
 INDEX_NAME = "index.json"
+MIGRATE_COMMAND = "python scripts/migrate_cache_keys.py"
 POSITIONAL_MULTI = ("her-drl", "her-drl-nocate", "hor-drl", "hor-drl-nocate")
 NUM_ENVS = 100  # the environments the committed results were run with
 
@@ -55,13 +64,38 @@ class NotComputed(NotAvailable):
     """The checkpoint is here but the result is not cached and compute=False."""
 
 
+class LegacyCache(RuntimeError):
+    """A cache keyed by checkpoint file hashes (before HASH_SCHEME): migrate it first."""
+
+
 def cache_dir() -> Path:
+    """Where results are written (and read first): HERDRL_CACHE_DIR, else the committed
+    data/results/cache/."""
     env = os.environ.get("HERDRL_CACHE_DIR")
     return Path(env) if env else DEFAULT_CACHE_DIR
 
 
+def read_dirs() -> list[Path]:
+    """The folders results are read from: cache_dir() first, then those of HERDRL_CACHE_READ
+    (os.pathsep-separated; read only)."""
+    dirs = [cache_dir()]
+    for text in os.environ.get("HERDRL_CACHE_READ", "").split(os.pathsep):
+        if text and Path(text) not in dirs:
+            dirs.append(Path(text))
+    return dirs
+
+
 def checkpoint_hash(path) -> str:
-    """First 16 hex digits of the sha256 of the checkpoint file."""
+    """The checkpoint's content hash (herdrl.checkpoints.content_hash): its weights and meta,
+    not where it was imported from nor torch's file layout."""
+    from herdrl.checkpoints import content_hash, read_checkpoint
+
+    return content_hash(read_checkpoint(path))
+
+
+def file_hash(path) -> str:
+    """First 16 hex digits of the sha256 of the file's bytes (the cache key before
+    HASH_SCHEME; scripts/migrate_cache_keys.py maps those keys)."""
     digest = hashlib.sha256()
     with Path(path).open("rb") as fh:
         for block in iter(lambda: fh.read(1 << 20), b""):
@@ -141,14 +175,41 @@ def index_key(method: str, variant: str, source: str, seed: int | None = None) -
     return f"{method}/{variant}/{source}" + (f"/seed{seed}" if seed is not None else "")
 
 
-def read_index(directory: Path | None = None) -> dict:
-    path = (directory or cache_dir()) / INDEX_NAME
+def _read_one_index(directory: Path) -> dict:
+    path = Path(directory) / INDEX_NAME
     if not path.is_file():
         return {"checkpoints": {}, "entries": {}}
     data = json.loads(path.read_text())
     data.setdefault("checkpoints", {})
     data.setdefault("entries", {})
     return data
+
+
+def read_index(directory: Path | None = None) -> dict:
+    """The index of `directory`; without one, the index of every folder of read_dirs()
+    merged (the first folder that names a checkpoint or entry wins)."""
+    if directory is not None:
+        return _read_one_index(directory)
+    merged = {"checkpoints": {}, "entries": {}}
+    for folder in reversed(read_dirs()):
+        data = _read_one_index(folder)
+        merged["checkpoints"].update(data["checkpoints"])
+        merged["entries"].update(data["entries"])
+    return merged
+
+
+def legacy(directory: Path) -> bool:
+    """Whether `directory`'s index keys checkpoints by file hash (before HASH_SCHEME)."""
+    data = _read_one_index(directory)
+    return bool(data["checkpoints"]) and data.get("hash_scheme") != HASH_SCHEME
+
+
+def _require_current(directories) -> None:
+    old = [d for d in directories if legacy(d)]
+    if old:
+        raise LegacyCache(f"{', '.join(portable_path(d) for d in old)}: results keyed by "
+                          "checkpoint file hashes (before the content hash "
+                          f"{HASH_SCHEME}); run {MIGRATE_COMMAND} first")
 
 
 def _write_json_atomic(path: Path, data: dict) -> None:
@@ -159,20 +220,19 @@ def _write_json_atomic(path: Path, data: dict) -> None:
 
 
 def _relative(path: Path) -> str:
-    path = Path(path).resolve()
-    try:
-        return str(path.relative_to(ROOT))
-    except ValueError:
-        return str(path)
+    """A path as the cache's files record it (herdrl.paths: never the machine's)."""
+    return portable_path(Path(path).resolve())
 
 
 def _register(directory: Path, ikey: str | None, sha: str, path: Path, meta: dict,
               entry: CacheKey | None = None) -> None:
+    _require_current([directory])
     index = read_index(directory)
+    index["hash_scheme"] = HASH_SCHEME
     if ikey is not None:
         info = {"sha256_16": sha, "path": _relative(path),
-                "meta": {k: meta.get(k) for k in ("method", "variant", "humans", "other_robots",
-                                                  "profile", "source")}}
+                "meta": scrub({k: meta.get(k) for k in ("method", "variant", "humans",
+                                                        "other_robots", "profile", "source")})}
         old = index["checkpoints"].get(ikey)
         if old and {k: old.get(k) for k in info} == info and entry is None:
             return
@@ -223,19 +283,27 @@ def _read_meta(path: Path) -> dict:
     return dict(read_checkpoint(path)["meta"])
 
 
+def _hash_and_meta(path: Path) -> tuple[str, dict]:
+    from herdrl.checkpoints import content_hash, read_checkpoint
+
+    payload = read_checkpoint(path)
+    return content_hash(payload), dict(payload["meta"])
+
+
 def known_checkpoints(method: str, variant: str, source: str) -> list[Known]:
     """Checkpoints of (method, variant, source): the files the registry finds, else the
     checkpoints of the index (those with cached results; ours: one per seed). The index is
     written when a result is cached, not here."""
     with _registry_dirs():
         refs = registry.find(method, variant, source)
-    found = [Known(method, variant, source, ref.seed, checkpoint_hash(ref.path), ref.path,
-                   _read_meta(ref.path)) for ref in refs]
+    found = []
+    for ref in refs:
+        sha, meta = _hash_and_meta(ref.path)
+        found.append(Known(method, variant, source, ref.seed, sha, ref.path, meta))
     if found:
         return found
-    directory = cache_dir()
     prefix = index_key(method, variant, source)
-    for ikey, info in sorted(read_index(directory)["checkpoints"].items()):
+    for ikey, info in sorted(read_index()["checkpoints"].items()):
         rest = ikey[len(prefix):] if ikey.startswith(prefix) else None
         if rest == "" or (rest and rest.startswith("/seed") and rest[5:].isdigit()):
             seed = int(rest[5:]) if rest else None
@@ -247,7 +315,7 @@ def known_checkpoints(method: str, variant: str, source: str) -> list[Known]:
 # -- lookup / evaluation --------------------------------------------------------------------
 
 def _entries(directory: Path, sha: str):
-    for path in sorted(directory.glob(f"{sha}_*.json")):
+    for path in sorted(Path(directory).glob(f"{sha}_*.json")):
         try:
             meta = json.loads(path.read_text())
             key = CacheKey(**meta["cache_key"])
@@ -257,13 +325,16 @@ def _entries(directory: Path, sha: str):
             yield key, path, meta
 
 
-def _find_entry(directory: Path, key: CacheKey):
+def _find_entry(directories, key: CacheKey):
+    """The entry of exactly `key` in the first folder that has one, else the smallest entry
+    covering it (earlier folders first on a tie)."""
     best = None
-    for entry, path, meta in _entries(directory, key.checkpoint):
-        if entry == key:
-            return entry, path, meta
-        if entry.covers(key) and (best is None or entry.cases < best[0].cases):
-            best = entry, path, meta
+    for directory in directories:
+        for entry, path, meta in _entries(directory, key.checkpoint):
+            if entry == key:
+                return entry, path, meta
+            if entry.covers(key) and (best is None or entry.cases < best[0].cases):
+                best = entry, path, meta
     return best
 
 
@@ -327,7 +398,7 @@ def _compute(path: Path, key: CacheKey, directory: Path, ikey: str | None, progr
             "humans_after_goal": key.humans_after_goal, "checkpoint": _relative(path),
             "checkpoint_sha256_16": key.checkpoint, "checkpoint_index_key": ikey,
             "method": meta["method"], "variant": meta["variant"], "profile": key.profile,
-            "checkpoint_source": meta.get("source"), "torch_seed": torch_seed,
+            "checkpoint_source": scrub(meta.get("source")), "torch_seed": torch_seed,
             "num_envs": num_envs, "trained_on": trained, "rebuilt_for": rebuilt,
             "wall_time_s": seconds,
             "evaluated_at": datetime.now(UTC).isoformat(timespec="seconds"),
@@ -347,8 +418,7 @@ def _resolve(checkpoint) -> tuple[Path | None, str | None, str, dict]:
         ikey = index_key(checkpoint.method, checkpoint.variant, checkpoint.source,
                          checkpoint.seed)
         if checkpoint.path.is_file():
-            return (checkpoint.path, ikey, checkpoint_hash(checkpoint.path),
-                    _read_meta(checkpoint.path))
+            return (checkpoint.path, ikey, *_hash_and_meta(checkpoint.path))
         info = read_index()["checkpoints"].get(ikey)
         if info is None:
             command = registry.produce_command(checkpoint.method, checkpoint.variant,
@@ -361,7 +431,7 @@ def _resolve(checkpoint) -> tuple[Path | None, str | None, str, dict]:
     path = Path(checkpoint)
     if not path.is_file():
         raise NotAvailable(f"no checkpoint at {path}")
-    return path, None, checkpoint_hash(path), _read_meta(path)
+    return (path, None, *_hash_and_meta(path))
 
 
 def lookup(checkpoint, scenario, *, profile: str | None = None, backend: str = "numba",
@@ -380,7 +450,9 @@ def lookup(checkpoint, scenario, *, profile: str | None = None, backend: str = "
     key = CacheKey(sha, scenario, profile, backend, humans_after_goal, phase, int(first),
                    int(cases), **extra)
     directory = cache_dir()
-    found = _find_entry(directory, key)
+    if path is not None:  # a hash from the file: it must be the scheme the cache is keyed by
+        _require_current(read_dirs())
+    found = _find_entry(read_dirs(), key)
     if found is not None:
         entry, csv_path, entry_meta = found
         records = [r for r in read_records(csv_path.with_suffix(".csv"))
@@ -434,12 +506,13 @@ def adopt_result(csv_path, checkpoint, *, cases: int, first: int = 0, phase: str
     key = CacheKey(checkpoint_hash(path), str(Scenario.parse(source["scenario"])), profile,
                    source["backend"], source["humans_after_goal"], phase, first, cases, **extra)
     directory = cache_dir()
-    ikey = next((k for k, v in read_index(directory)["checkpoints"].items()
+    _require_current(read_dirs())
+    ikey = next((k for k, v in read_index()["checkpoints"].items()
                  if v["sha256_16"] == key.checkpoint), None)
     target = directory / f"{key.stem}.csv"
     directory.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(csv_path, target)
-    info = dict(source)
+    info = scrub(dict(source))
     info.update({"checkpoint": _relative(path), "checkpoint_sha256_16": key.checkpoint,
                  "checkpoint_index_key": ikey, "method": meta["method"],
                  "variant": meta["variant"], "profile": profile, "first_case": first,

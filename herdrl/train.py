@@ -595,13 +595,12 @@ def load_training_state(path: Path) -> dict:
 
 
 def _shown_path(path: Path) -> str:
-    """The run folder relative to the working directory when inside it (checkpoints then name
-    data/runs/..., not the machine's absolute path), else absolute."""
-    path = Path(path).resolve()
-    try:
-        return str(path.relative_to(Path.cwd().resolve()))
-    except ValueError:
-        return str(path)
+    """The run folder as checkpoints record it: relative to the project (data/runs/...) or the
+    working directory when inside them, else its last three parts (<scenario>/<method>/seed<k>),
+    never the machine's absolute path (herdrl.paths)."""
+    from herdrl.paths import portable_path
+
+    return portable_path(Path(path).resolve(), tail=3)
 
 
 def _policy_state(policy: ValuePolicy) -> dict:
