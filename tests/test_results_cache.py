@@ -87,8 +87,9 @@ def test_missing_checkpoint_names_the_command(dirs):
     assert rc.known_checkpoints("her-drl", "multi", "authors") == []
     rows = tb.evaluation_rows("5H", "lm-sarl", "single", "5H", table="I", cases=2,
                               log=lambda *a: None)
-    assert [r.status for r in rows] == ["not available", "not available"]
-    assert "import-authors" in rows[0].note and "herdrl train" in rows[1].note
+    assert [r.source for r in rows] == ["paper", "authors' release", "ours"]
+    assert [r.status for r in rows[1:]] == ["not imported", "not yet trained"]
+    assert "import-authors" in rows[1].notes[0] and "make train" in rows[2].notes[0]
 
 
 def test_positional_models_rebuilt_for_other_counts(dirs):
@@ -135,9 +136,10 @@ def test_not_computed_rows_and_adoption(dirs, tmp_path, monkeypatch):
         rc.lookup(path, "5H2O", cases=2, compute=False)
     rows = tb.evaluation_rows("5H2O", "her-drl", "multi", "5H2O", table="I", cases=2,
                               compute=False, pending="later", sources=("ours",),
-                              log=lambda *a: None)
-    assert [(r.status, r.note) for r in rows] == [("not evaluated yet",
-                                                   "not evaluated yet (later)")]
+                              settings=("new-goal",), log=lambda *a: None)
+    assert [(r.source, r.status, r.notes) for r in rows] == [
+        ("paper", "paper", []), ("ours seed 0", "not evaluated yet",
+                                 ["not evaluated yet: later"])]
     # an evaluation made elsewhere, adopted as this checkpoint's entry
     elsewhere = tmp_path / "elsewhere"
     monkeypatch.setenv("HERDRL_CACHE_DIR", str(elsewhere))
