@@ -52,6 +52,12 @@ def _non_negative(text: str) -> int:
 TORCH_SEED_MAX = 2**63 - 1
 
 
+def _integer_in(low: int, high: int):
+    def parse(text: str) -> int:
+        return _integer(text, f"an integer in {low}..{high}", low, high)
+    return parse
+
+
 def _torch_seed(text: str) -> int:
     return _integer(text, f"an integer in 0..{TORCH_SEED_MAX}", 0, TORCH_SEED_MAX)
 
@@ -123,7 +129,8 @@ def build_parser() -> argparse.ArgumentParser:
         "train", help="train a value network with the paper's DQN schedule",
         description="Train a value network. With --resume the run in --out continues from its "
                     "last.pt with the settings it was started with: --seed, --episodes, "
-                    "--num-envs, --profile, --humans-after-goal and --backward may be left out "
+                    "--num-envs, --profile, --humans-after-goal, --backward, --val-every, "
+                    "--val-cases and --log-every may be left out "
                     "and, if given, must equal the saved values (a run cannot be extended: "
                     "train a longer one in another --out); --threads, --val-workers and "
                     "--checkpoint-every apply to the resumed process (they change no result "
@@ -150,6 +157,12 @@ def build_parser() -> argparse.ArgumentParser:
                     help=f"default {EnvConfig.humans_after_goal}")
     tr.add_argument("--checkpoint-every", type=_positive, default=None,
                     help="episodes between last.pt checkpoints (resume points; default 100)")
+    tr.add_argument("--val-every", type=_positive, default=None,
+                    help="episodes between validations (default 500; tiny runs use fewer)")
+    tr.add_argument("--val-cases", type=_integer_in(1, 1000), default=None,
+                    help="validation cases per validation (default 100)")
+    tr.add_argument("--log-every", type=_positive, default=None,
+                    help="episodes per train_log.csv row (default 100)")
     tr.add_argument("--out", default=None,
                     help="run folder (default data/runs/<scenario>/<policy>/seed<k>)")
     tr.add_argument("--resume", action="store_true",

@@ -625,12 +625,13 @@ def default_run_dir(method: str, scenario: str, seed: int) -> Path:
 # train options that define a run: on --resume they may be left out or equal the saved value
 _RUN_OPTIONS = {"seed": "--seed", "episodes": "--episodes", "num_envs": "--num-envs",
                 "profile": "--profile", "backward": "--backward",
-                "humans_after_goal": "--humans-after-goal"}
+                "humans_after_goal": "--humans-after-goal", "val_every": "--val-every",
+                "val_cases": "--val-cases", "log_every": "--log-every"}
 _PROCESS_OPTIONS = {"threads": "--threads", "val_workers": "--val-workers",
                     "checkpoint_every": "--checkpoint-every"}
 _DEFAULTS = {"seed": 0, "num_envs": 16, "profile": "paper", "backward": "auto",
              "humans_after_goal": EnvConfig.humans_after_goal, "threads": 1, "val_workers": 1,
-             "checkpoint_every": 100}
+             "checkpoint_every": 100, "val_every": 500, "val_cases": 100, "log_every": 100}
 
 
 def _given(args, name: str):
@@ -698,7 +699,9 @@ def train_cli(args) -> int:
         cfg = TrainConfig(method=args.policy, scenario=str(sc), seed=opts["seed"],
                           episodes=episodes, num_envs=opts["num_envs"], profile=opts["profile"],
                           checkpoint_every=opts["checkpoint_every"], threads=opts["threads"],
-                          backward=opts["backward"], val_workers=opts["val_workers"], env=env)
+                          backward=opts["backward"], val_workers=opts["val_workers"],
+                          val_every=opts["val_every"], val_cases=opts["val_cases"],
+                          log_every=opts["log_every"], env=env)
         trainer = Trainer(cfg, out, progress=not args.no_progress)
     try:
         trainer.run()
