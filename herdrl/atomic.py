@@ -79,3 +79,51 @@ def atomic_path(path: Path | str) -> Iterator[Path]:
     except BaseException:
         _discard(tmp)
         raise
+
+
+class FolderBusy(RuntimeError):
+    """Another process holds the folder's lock (folder_lock with blocking=False)."""
+
+
+def lock_folder(path: Path | str, *, blocking: bool = True) -> int | None:
+    """An exclusive flock on the folder itself (no lock file is left behind): the open file
+    descriptor holding it, None where the file system cannot lock folders (some network
+    mounts: the caller goes on unlocked). A child process that inherits the descriptor
+    (subprocess pass_fds) keeps the lock while it lives; it ends when every copy is closed,
+    a killed process's included. Raises FolderBusy if blocking=False and another holds it."""
+    import errno
+    import fcntl
+
+    path = Path(path)
+    path.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | (0 if blocking else fcntl.LOCK_NB))
+    except OSError as err:
+        os.close(fd)
+        if err.errno in (errno.EWOULDBLOCK, errno.EAGAIN):
+            raise FolderBusy(f"{path} is locked by another process") from None
+        return None  # ENOLCK / EBADF (NFS): folders cannot be locked there
+    return fd
+
+
+@contextlib.contextmanager
+def folder_lock(path: Path | str, *, blocking: bool = True) -> Iterator[int | None]:
+    """`lock_folder` for the duration of a block (the descriptor, or None where unlockable)."""
+    fd = lock_folder(path, blocking=blocking)
+    try:
+        yield fd
+    finally:
+        if fd is not None:
+            os.close(fd)
+
+
+def folder_locked(path: Path | str) -> bool:
+    """Whether another process holds `path`'s folder lock now (False for a missing folder)."""
+    if not Path(path).is_dir():
+        return False
+    try:
+        with folder_lock(path, blocking=False):
+            return False
+    except FolderBusy:
+        return True

@@ -226,6 +226,16 @@ def _relative(path: Path) -> str:
 
 def _register(directory: Path, ikey: str | None, sha: str, path: Path, meta: dict,
               entry: CacheKey | None = None) -> None:
+    """Add to index.json under the folder's lock: processes evaluating at the same time (a
+    campaign's workers, scripts) each read, change and replace the whole index."""
+    from herdrl.atomic import folder_lock
+
+    with folder_lock(directory):
+        _register_locked(directory, ikey, sha, path, meta, entry)
+
+
+def _register_locked(directory: Path, ikey: str | None, sha: str, path: Path, meta: dict,
+                     entry: CacheKey | None) -> None:
     _require_current([directory])
     index = read_index(directory)
     index["hash_scheme"] = HASH_SCHEME
