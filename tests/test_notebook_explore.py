@@ -107,7 +107,8 @@ def test_explore_notebook_defaults_work_on_a_fresh_clone(smoke):
 def test_explore_outputs_stay_out_of_paper_figures():
     assert reproduce.default_out("explore") == ROOT / ex.DEFAULT_OUT
     assert reproduce.default_out("explore", {"out_dir": "/tmp/x"}) == Path("/tmp/x")
-    assert reproduce.default_out("table1", {"out_dir": "/tmp/x"}) == reproduce.OUT_DIR
+    assert reproduce.default_out("table1", {"out_dir": "/tmp/x"}) == Path("/tmp/x")
+    assert reproduce.default_out("table1") == reproduce.OUT_DIR
     nb = json.loads((ROOT / "notebooks" / "explore.ipynb").read_text())
     (params,) = [c for c in nb["cells"] if "parameters" in c["metadata"].get("tags", [])]
     assert f'out_dir = "{ex.DEFAULT_OUT}"' in "".join(params["source"])

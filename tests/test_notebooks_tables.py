@@ -1,10 +1,14 @@
 """Smoke test: notebooks table1, table2 and ablation through herdrl.reproduce, as on a fresh
 clone: no checkpoint files (the registry points at empty folders), no ../shared, only the
-committed cached results (served as their first 20 cases), nothing computed."""
+committed cached results (served as their first 20 cases), nothing computed. A second run
+into another folder writes the same bytes; herdrl.reproduce's parameter checks and where an
+exploratory run writes."""
 from __future__ import annotations
 
 import csv
 import json
+import os
+from pathlib import Path
 
 import pytest
 
@@ -14,9 +18,7 @@ from herdrl import reproduce
 from herdrl import results_cache as rc
 
 
-@pytest.fixture(scope="module")
-def smoke(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("tables")
+def _smoke_run(tmp):
     empty = tmp / "empty"
     empty.mkdir()
     with pytest.MonkeyPatch.context() as mp:
@@ -24,11 +26,17 @@ def smoke(tmp_path_factory):
         mp.setenv("HERDRL_RUNS_DIR", str(empty))
         mp.setenv("HERDRL_SHARED", str(tmp / "no-shared"))
         mp.delenv("HERDRL_CACHE_DIR", raising=False)
+        mp.delenv("HERDRL_CACHE_READ", raising=False)
         status = reproduce.main(["table1", "table2", "ablation", "claims", "--param", "cases=20",
                                  "--param", "st2_cases=5", "--param", "compute=false",
                                  "--param", f"out_dir={tmp}", "--out", str(tmp / "nb")])
     assert status == 0
     return tmp
+
+
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory):
+    return _smoke_run(tmp_path_factory.mktemp("tables"))
 
 
 def _csv(path):
@@ -143,3 +151,77 @@ def test_reproduce_rejects_unknown_names(capsys):
     assert reproduce.parse_param("compute=false") == ("compute", False)
     with pytest.raises(ValueError):
         reproduce.parse_param("no-equals")
+
+
+def _outputs(folder: Path) -> dict[str, bytes]:
+    """Every output file under `folder`, its own path written as <out>."""
+    return {str(p.relative_to(folder)): p.read_bytes().replace(str(folder).encode(), b"<out>")
+            for p in sorted(folder.rglob("*")) if p.is_file() and p.suffix in
+            (".md", ".csv", ".tex", ".ipynb", ".html")}
+
+
+def test_a_rerun_writes_the_same_bytes(smoke, tmp_path_factory):
+    again = _smoke_run(tmp_path_factory.mktemp("tables_again"))
+    first, second = _outputs(smoke), _outputs(again)
+    assert {"nb/table1.ipynb", "nb/table2.html", "ablation.tex", "claims.md"} <= set(first)
+    assert sorted(first) == sorted(second)
+    assert [n for n in first if first[n] != second[n]] == []
+    executed = json.loads(first["nb/table1.ipynb"])
+    assert executed["metadata"]["papermill"]["input_path"] == "notebooks/table1.ipynb"
+    assert "start_time" not in executed["metadata"]["papermill"]
+    assert str(reproduce.ROOT).encode() not in first["nb/table2.ipynb"]
+
+
+def _fails(argv, capsys) -> str:
+    assert reproduce.main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("herdrl.reproduce: error: "), err
+    return err
+
+
+def test_reproduce_rejects_bad_parameters(capsys, tmp_path):
+    before = {p: p.stat().st_mtime_ns for p in reproduce.OUT_DIR.glob("*")}
+    err = _fails(["table1", "--param", "out_dirr=/tmp/t"], capsys)
+    assert "unknown parameter out_dirr" in err and "out_dir" in err
+    assert "unknown parameter output_dir" in _fails(
+        ["trajectories", "--param", f"output_dir={tmp_path}"], capsys)
+    assert "cases expects an integer like its default 1000, got 'abc'" in _fails(
+        ["table1", "--param", "cases=abc"], capsys)
+    assert "compute expects true or false" in _fails(["ablation", "--param", "compute=1"],
+                                                     capsys)
+    assert "humans_after_goal expects a JSON list of strings" in _fails(
+        ["table1", "--param", "humans_after_goal=3"], capsys)
+    assert "cases expects an integer" in _fails(["table1", "--param", "cases=null"], capsys)
+    # a parameter one of the named notebooks declares goes to that one only
+    (t1, t2) = reproduce.plan(["table1", "table2"], ["compute_st2=false"], None)
+    assert t1["params"] == {} and t2["params"] == {"compute_st2": False}
+    assert {p: p.stat().st_mtime_ns for p in reproduce.OUT_DIR.glob("*")} == before
+
+
+def test_exploratory_runs_write_outside_the_committed_folders(monkeypatch):
+    monkeypatch.delenv("HERDRL_CACHE_DIR", raising=False)
+    monkeypatch.delenv("HERDRL_CACHE_READ", raising=False)
+    (canonical,) = reproduce.plan(["table2"], ["compute_st2=false", "compute=false"], None)
+    assert canonical["explore"] == [] and canonical["out"] == reproduce.OUT_DIR
+    assert canonical["env"] == {}
+    (run,) = reproduce.plan(["table1"], ["cases=50", "humans_after_goal=stop"], None)
+    assert run["explore"] and run["params"]["humans_after_goal"] == ["stop"]
+    assert run["params"]["out_dir"] == "results/explore/table1"
+    assert run["out"] == reproduce.ROOT / "results" / "explore" / "table1"
+    assert run["env"] == {"HERDRL_CACHE_DIR": str(rc.LOCAL_CACHE_DIR),
+                          "HERDRL_CACHE_READ": str(rc.DEFAULT_CACHE_DIR)}
+    (fig,) = reproduce.plan(["trajectories"], ["out_dir=/tmp/t1", "case=3"], None)
+    assert fig["out"] == Path("/tmp/t1") and fig["params"]["write_cache"] is False
+    (mine,) = reproduce.plan(["table1"], ["cases=20", "out_dir=/tmp/t1"], "/tmp/nb")
+    assert mine["out"] == Path("/tmp/nb") and mine["params"]["out_dir"] == "/tmp/t1"
+    monkeypatch.setenv("HERDRL_CACHE_DIR", "/tmp/mine")  # asked for: kept
+    (asked,) = reproduce.plan(["table1"], ["cases=20"], None)
+    assert asked["env"] == {}
+    # the local cache is written, the committed one still read
+    monkeypatch.setenv("HERDRL_CACHE_DIR", str(rc.LOCAL_CACHE_DIR))
+    monkeypatch.setenv("HERDRL_CACHE_READ", str(rc.DEFAULT_CACHE_DIR))
+    assert rc.cache_dir() == rc.LOCAL_CACHE_DIR
+    assert rc.read_dirs() == [rc.LOCAL_CACHE_DIR, rc.DEFAULT_CACHE_DIR]
+    assert set(rc.read_index()["checkpoints"]) >= set(
+        rc.read_index(rc.DEFAULT_CACHE_DIR)["checkpoints"])
+    assert os.pathsep not in str(rc.LOCAL_CACHE_DIR)
