@@ -8,19 +8,35 @@ placeholder, not a measurement: it is dropped here). Our trainer writes
 `data/runs/<scenario>/<method>/seed<k>/train_log.csv` with the same five quantities per 100
 episodes (column `episode` = episodes finished at the row) plus success/collision/timeout
 rates, and `val_log.csv` (validation every 500 episodes, episode 0 included).
+
+**Cache.** The authors' files are not committed (their repository has no licence), but the
+numbers parsed from them are facts: `load_authors_curves` keeps them in
+`data/results/authors_curves/<variant>.csv` (method, episode and the five quantities, exact
+float reprs; the `.json` beside it names each source file and its sha256_16; HERDRL_CURVES_DIR
+moves it). Where the release folder is here its files are parsed and the cache rewritten if it
+differs; where it is not (a fresh clone) the cache is drawn, so the figure comes out the same.
+Where neither is there, the figure says so once, under its title.
 """
 from __future__ import annotations
 
+import csv
+import hashlib
+import io
+import json
 import logging
+import os
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from herdrl.atomic import atomic_write_text
 from herdrl.authors import AUTHORS_MODELS
 from herdrl.config import Scenario
+from herdrl.figure_files import previous_table, relative, save_outputs
+from herdrl.registry import ROOT
 
 log = logging.getLogger(__name__)
 
@@ -69,6 +85,114 @@ def authors_curves(authors_dir, variant: str) -> dict[str, pd.DataFrame]:
 
 def _method_rank(method: str) -> int:
     return METHOD_ORDER.index(method) if method in METHOD_ORDER else len(METHOD_ORDER)
+
+
+# -- the cache of the authors' curves ---------------------------------------------------------
+
+DEFAULT_CURVES_DIR = ROOT / "data" / "results" / "authors_curves"
+CURVE_COLUMNS = ("method", "episode") + tuple(q for q, _ in QUANTITIES)
+
+
+def curves_cache_dir() -> Path:
+    env = os.environ.get("HERDRL_CURVES_DIR")
+    return Path(env) if env else DEFAULT_CURVES_DIR
+
+
+def _sha16(path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+
+
+def curves_csv(curves: dict[str, pd.DataFrame]) -> str:
+    """One row per (method, episode), floats as their shortest exact repr."""
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(CURVE_COLUMNS)
+    for method, curve in curves.items():
+        for row in curve.itertuples(index=False):
+            writer.writerow([method, int(row.episode),
+                             *(repr(float(getattr(row, q))) for q, _ in QUANTITIES)])
+    return buf.getvalue()
+
+
+def read_cached_curves(variant: str, directory: Path | None = None) -> dict[str, pd.DataFrame]:
+    """method -> curve of the cached authors' curves of `variant` (empty without a cache)."""
+    path = (Path(directory) if directory is not None else curves_cache_dir()) / f"{variant}.csv"
+    if not path.is_file():
+        return {}
+    rows: dict[str, list] = {}
+    with path.open(newline="") as fh:  # float() of each repr: exactly the numbers written
+        for row in csv.DictReader(fh):
+            rows.setdefault(row["method"], []).append(
+                [int(row["episode"]), *(float(row[q]) for q, _ in QUANTITIES)])
+    out = {m: pd.DataFrame(r, columns=list(CURVE_COLUMNS[1:])) for m, r in rows.items()}
+    return dict(sorted(out.items(), key=lambda kv: _method_rank(kv[0])))
+
+
+def write_cached_curves(variant: str, curves: dict[str, pd.DataFrame], sources: dict,
+                        directory: Path | None = None) -> tuple[Path, bool]:
+    """Store `curves` (sources: method -> {"file", "sha256_16"}) as the cache of `variant`;
+    (csv path, True when something was written: an identical cache is left alone)."""
+    directory = Path(directory) if directory is not None else curves_cache_dir()
+    path = directory / f"{variant}.csv"
+    text = curves_csv(curves)
+    meta = json.dumps({
+        "variant": variant, "sources": sources,
+        "about": "numbers parsed from the authors' released train_curve.txt (their data.txt): "
+                 "one row per 100 training episodes, the all-zero first row dropped "
+                 "(herdrl.learning_curves.read_authors_curve); the files themselves are not "
+                 "committed"}, indent=1, sort_keys=True) + "\n"
+    json_path = path.with_suffix(".json")
+    if path.is_file() and json_path.is_file() and path.read_text() == text \
+            and json_path.read_text() == meta:
+        return path, False
+    atomic_write_text(path, text)
+    atomic_write_text(json_path, meta)
+    return path, True
+
+
+@dataclass
+class AuthorsCurves:
+    """The authors' curves of one variant and where they came from: origin 'release' (parsed
+    from the folder now), 'cache' (the committed numbers), 'release + cache' or 'none' (then
+    `note` says why, without absolute paths)."""
+
+    variant: str
+    curves: dict[str, pd.DataFrame]
+    origin: str
+    note: str | None = None
+    from_cache: list[str] = field(default_factory=list)
+    cache_written: bool = False
+
+
+def load_authors_curves(authors_dir, variant: str, *, directory: Path | None = None,
+                        write_cache: bool = True) -> AuthorsCurves:
+    """The authors' curves of `variant`: parsed from `authors_dir` where its files are (the
+    cache is then rewritten when it differs, unless write_cache=False), the cached numbers for
+    the others."""
+    authors_dir = Path(authors_dir) if authors_dir is not None else None
+    parsed = authors_curves(authors_dir, variant) if authors_dir is not None else {}
+    cached = read_cached_curves(variant, directory)
+    curves = dict(cached) | parsed
+    curves = dict(sorted(curves.items(), key=lambda kv: _method_rank(kv[0])))
+    written = False
+    if parsed and write_cache:
+        sources = {}
+        for (var, folder), method in AUTHORS_MODELS.items():
+            path = authors_dir / var / folder / "train_curve.txt"
+            if var == variant and method in parsed:
+                sources[method] = {"file": f"{var}/{folder}/train_curve.txt",
+                                   "sha256_16": _sha16(path)}
+        if set(parsed) >= set(cached):
+            _, written = write_cached_curves(variant, curves, sources, directory)
+    from_cache = [m for m in curves if m not in parsed]
+    origin = ("none" if not curves else "release" if not from_cache
+              else "cache" if not parsed else "release + cache")
+    note = None
+    if not curves:
+        where = relative(directory if directory is not None else curves_cache_dir())
+        note = ("the authors' curves are not available: no train_curve.txt under authors_dir "
+                f"and no cached copy ({where}/{variant}.csv)")
+    return AuthorsCurves(variant, curves, origin, note, from_cache, written)
 
 
 @dataclass(frozen=True)
@@ -187,11 +311,7 @@ def plot_training_curves(variant: str, runs: list[Run], authors: dict[str, pd.Da
         ax.set_xlabel("training episodes", fontsize=9)
         ax.tick_params(labelsize=8)
         ax.grid(alpha=0.25, lw=0.5)
-    if not authors:
-        for ax in axes[:len(QUANTITIES)]:
-            ax.text(0.5, 0.5, authors_note or "the authors' curves are not available",
-                    transform=ax.transAxes, ha="center", va="center", fontsize=8,
-                    color="0.35", wrap=True)
+    notice = None if authors else (authors_note or "the authors' curves are not available")
     handles = []
     for method in sorted(set(authors) | ours_methods, key=_method_rank):
         colour = method_colour(method)
@@ -220,6 +340,51 @@ def plot_training_curves(variant: str, runs: list[Run], authors: dict[str, pd.Da
     smoothing = f", rolling mean over {smooth} rows" if smooth > 1 else ""
     fig.suptitle(f"Learning curves, {variant} robot ({scenario}): {what} vs the authors' "
                  f"data.txt (means over each 100 training episodes{smoothing})", fontsize=11)
+    top = 0.96
+    if notice:  # said once, under the title, clear of the panels
+        fig.text(0.5, 0.945, notice, ha="center", va="top", fontsize=9, color="0.25")
+        top = 0.925
     rows = (len(handles) + 5) // 6 if handles else 0
-    fig.tight_layout(rect=(0, 0.035 * rows + 0.01, 1, 0.96))
+    fig.tight_layout(rect=(0, 0.035 * rows + 0.01, 1, top))
     return fig
+
+
+def final_means(variant: str, runs: list[Run], authors: dict[str, pd.DataFrame],
+                window: int = 10) -> pd.DataFrame:
+    """Means over the last `window` rows (1000 episodes) of every curve of `variant`: the
+    authors' (who = 'authors') and each of our runs (who = 'ours seed k'); the same columns
+    always, success_rate empty for the authors (their data.txt has none)."""
+    rows = []
+    for method, curve in authors.items():
+        tail = curve.tail(window)
+        rows.append({"who": "authors", "method": method,
+                     "episodes": int(curve["episode"].max()),
+                     **{q: tail[q].mean() for q, _ in QUANTITIES}})
+    for run in runs:
+        if run.variant == variant:
+            tail = run.train.tail(window)
+            rows.append({"who": f"ours seed {run.seed}", "method": run.method,
+                         "episodes": int(run.train["episode"].max()),
+                         **{q: tail[q].mean() for q, _ in QUANTITIES},
+                         "success_rate": (tail["success_rate"].mean()
+                                          if "success_rate" in tail else None)})
+    columns = ["who", "method", "episodes", *(q for q, _ in QUANTITIES), "success_rate"]
+    table = pd.DataFrame(rows, columns=columns)
+    table["episodes"] = table["episodes"].astype("Int64")
+    for col in columns[3:]:
+        table[col] = table[col].astype(float).round(3)
+    return table
+
+
+def save_training_curves(fig, table: pd.DataFrame, out_dir, variant: str, *, dpi: int = 150,
+                         force: bool = False) -> tuple[bool, str]:
+    """Write training_curves_<variant>.png/.pdf/.csv (the csv: `final_means`), unless the
+    files there hold a curve this table lacks (e.g. the authors' ones, on a clone without the
+    release and without the cache) and not force."""
+    stem = f"training_curves_{variant}"
+    before = previous_table(Path(out_dir) / f"{stem}.csv")
+    had = set() if before is None else set(zip(before["who"].astype(str),
+                                                before["method"].astype(str)))
+    lost = [f"{who} {method}" for who, method in sorted(had - set(zip(table["who"],
+                                                                       table["method"])))]
+    return save_outputs(fig, table, out_dir, stem, lost=lost, dpi=dpi, force=force)
