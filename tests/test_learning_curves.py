@@ -1,5 +1,8 @@
-"""herdrl.learning_curves: the authors' data.txt, our train logs, the figure."""
+"""herdrl.learning_curves: the authors' data.txt, its committed numbers, our train logs, the
+figure (the same from the release files and from the cached numbers)."""
 from __future__ import annotations
+
+import json
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -9,9 +12,14 @@ import pytest
 from herdrl.learning_curves import (
     QUANTITIES,
     authors_curves,
+    curves_cache_dir,
+    final_means,
     find_runs,
+    load_authors_curves,
     plot_training_curves,
     read_authors_curve,
+    read_cached_curves,
+    save_training_curves,
 )
 
 plt.switch_backend("Agg")
@@ -109,8 +117,96 @@ def test_plot_with_and_without_runs(tmp_path, with_run):
     plt.close(fig)
 
 
-def test_plot_without_authors_says_so(tmp_path):
-    fig = plot_training_curves("single", [], {}, authors_note="no authors' folder at /x")
-    assert any("no authors' folder" in t.get_text() for t in fig.axes[0].texts)
+def test_plot_without_authors_says_so_once(tmp_path):
+    note = "the authors' curves are not available: no train_curve.txt under authors_dir"
+    fig = plot_training_curves("single", [], {}, authors_note=note)
+    notices = [t for t in fig.texts if note in t.get_text()]
+    assert len(notices) == 1  # once, for the figure
+    assert not any(note in t.get_text() for ax in fig.axes for t in ax.texts)
     fig.canvas.draw()
+    # under the title, above every panel
+    box = notices[0].get_window_extent()
+    assert box.y1 < fig._suptitle.get_window_extent().y0 + 1
+    assert all(box.y0 > ax.get_window_extent().y1 for ax in fig.axes)
     plt.close(fig)
+
+
+# -- the cache of the authors' curves ---------------------------------------------------------
+
+def _fake_release(base, variant="multi", folders=("HeR_DRL", "SARL"), rows=30, seed=0):
+    rng = np.random.default_rng(seed)
+    for folder in folders:
+        path = base / variant / folder
+        path.mkdir(parents=True)
+        np.savetxt(path / "train_curve.txt",
+                   np.vstack([np.zeros(5), rng.normal(size=(rows, 5))]), fmt="%.6f")
+    return base
+
+
+def _same_curves(a: dict, b: dict) -> None:
+    assert list(a) == list(b)
+    for method, curve in a.items():
+        pd.testing.assert_frame_equal(curve, b[method], check_exact=True, check_dtype=False)
+
+
+def test_curves_cache_round_trip_is_exact(tmp_path):
+    release = _fake_release(tmp_path / "release")
+    cache = tmp_path / "cache"
+    first = load_authors_curves(release, "multi", directory=cache)
+    assert first.origin == "release" and first.cache_written
+    assert list(first.curves) == ["her-drl", "lm-sarl"]
+    meta = json.loads((cache / "multi.json").read_text())
+    assert set(meta["sources"]) == {"her-drl", "lm-sarl"}
+    assert meta["sources"]["her-drl"]["file"] == "multi/HeR_DRL/train_curve.txt"
+    assert not load_authors_curves(release, "multi", directory=cache).cache_written
+    clone = load_authors_curves(None, "multi", directory=cache)
+    assert clone.origin == "cache" and clone.note is None
+    _same_curves(first.curves, clone.curves)
+    _same_curves(first.curves, read_cached_curves("multi", cache))
+    nothing = load_authors_curves(tmp_path / "absent", "single", directory=cache)
+    assert nothing.origin == "none" and not nothing.curves
+    assert "not available" in nothing.note and str(tmp_path) not in nothing.note
+
+
+def test_committed_cache_is_the_release(shared_dir, tmp_path):
+    """The committed numbers are the release's, parsed exactly."""
+    for variant in ("single", "multi"):
+        release = authors_curves(shared_dir / "authors_release", variant)
+        _same_curves(release, read_cached_curves(variant))
+        run = load_authors_curves(shared_dir / "authors_release", variant,
+                                  directory=curves_cache_dir())
+        assert not run.cache_written  # the committed cache is up to date
+
+
+def test_fresh_clone_draws_the_release_curves(tmp_path):
+    """The figure drawn from the cached numbers is the one drawn from the release files."""
+    release = _fake_release(tmp_path / "release")
+    write_run(tmp_path / "runs")
+    runs = find_runs(tmp_path / "runs")
+    cache = tmp_path / "cache"
+    outputs = {}
+    for name, source in (("release", release), ("clone", None)):
+        loaded = load_authors_curves(source, "multi", directory=cache)
+        fig = plot_training_curves("multi", runs, loaded.curves, authors_note=loaded.note)
+        table = final_means("multi", runs, loaded.curves)
+        assert save_training_curves(fig, table, tmp_path / name, "multi", dpi=60)[0]
+        plt.close(fig)
+        outputs[name] = tmp_path / name
+    for ext in ("png", "pdf", "csv"):
+        name = f"training_curves_multi.{ext}"
+        assert (outputs["release"] / name).read_bytes() == (outputs["clone"] / name).read_bytes()
+
+
+def test_save_keeps_outputs_with_the_authors_curves(tmp_path):
+    release = _fake_release(tmp_path / "release")
+    curves = load_authors_curves(release, "multi", directory=tmp_path / "cache").curves
+    out = tmp_path / "paper_figures"
+    for drawn, expect in ((curves, True), ({}, False)):
+        fig = plot_training_curves("multi", [], drawn)
+        table = final_means("multi", [], drawn)
+        assert list(table.columns)[-1] == "success_rate"
+        written, message = save_training_curves(fig, table, out, "multi", dpi=40)
+        plt.close(fig)
+        assert written == expect, message
+    assert "kept paper_figures/training_curves_multi" in message
+    assert "authors her-drl" in message and str(tmp_path) not in message
