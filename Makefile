@@ -41,10 +41,13 @@ bench-train: setup
 # Tables I, II, the ablation and the paper's claims: papermill runs
 # notebooks/{table1,table2,ablation,claims}.ipynb into paper_figures/ (md, csv, tex, claims.md,
 # paper_settings.md + executed notebooks and HTML). Evaluations are cached in
-# data/results/cache/, keyed by checkpoint hash + scenario + profile + backend + settings.
-# ST2 acts ~100x slower than the other models: by default its Table II cells missing from the
-# cache read "not evaluated yet"; `make tables TABLE_PARAMS=` evaluates them too (~10 min each).
-TABLE_PARAMS ?= --param compute_st2=false
+# data/results/cache/, keyed by checkpoint content hash + scenario + profile + backend +
+# settings. By default the tables are built as a fresh clone builds them (--as-fresh-clone: no
+# authors' checkpoints, only the git-tracked runs), so the committed files are reproduced byte
+# for byte anywhere; authors' evaluations missing from the cache then read "not available".
+# `make tables TABLE_PARAMS=` uses the imported checkpoints and evaluates what the cache lacks,
+# ST2's Table II cells included (ST2 acts ~100x slower than the other models: ~10 min each).
+TABLE_PARAMS ?= --as-fresh-clone --param compute_st2=false
 tables: setup
 	$(PY) -m herdrl.reproduce table1 table2 ablation claims $(TABLE_PARAMS)
 

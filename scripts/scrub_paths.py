@@ -2,9 +2,10 @@
 
     python scripts/scrub_paths.py [--root .] [--dry-run] [FILE ...]
 
-Text files (.json, .csv, .ipynb, .html, .md): every absolute path inside them is rewritten
-by herdrl.paths.scrub (inside the project: relative to it; through a known folder such as
-authors_release/ or data/runs/: from there on), the rest of the file byte for byte as it was.
+Text files (.json, .csv, .ipynb, .html; any other named file is read as text too): every
+absolute path inside them is rewritten by herdrl.paths.scrub (inside the project: relative to
+it; through a known folder such as authors_release/ or data/runs/: from there on), the rest of
+the file byte for byte as it was.
 Checkpoints (.pt): the meta's `source` is rewritten the same way and the file saved again
 (atomically); its content hash, the results cache's key, does not change. Refused while the
 results cache is still keyed by file hashes: run scripts/migrate_cache_keys.py first.
@@ -24,7 +25,7 @@ sys.path.insert(0, str(ROOT))
 
 from herdrl.paths import absolute_paths, scrub
 
-TEXT_SUFFIXES = (".json", ".csv", ".ipynb", ".html", ".md")
+TEXT_SUFFIXES = (".json", ".csv", ".ipynb", ".html")  # the default set (not README.md & co)
 
 
 def tracked(root: Path) -> list[Path]:
