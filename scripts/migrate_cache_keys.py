@@ -72,8 +72,14 @@ def _rewrite(text: str, mapping: dict[str, str]) -> str:
 
 
 def migrate(cache, root=ROOT, dry_run: bool = False, log=print) -> dict[str, str]:
-    """Migrate `cache` (see the module doc); returns {old: new} hashes."""
-    cache, root = Path(cache), Path(root)
+    """Migrate `cache` (see the module doc) under its folder lock; returns {old: new}."""
+    from herdrl.atomic import folder_lock
+
+    with folder_lock(cache):
+        return _migrate(Path(cache), Path(root), dry_run, log)
+
+
+def _migrate(cache: Path, root: Path, dry_run: bool, log) -> dict[str, str]:
     mapping = plan(cache, root)
     moved = 0
     for path in sorted(cache.glob("*_*.json")):
