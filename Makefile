@@ -9,7 +9,7 @@ comma := ,
 export OMP_NUM_THREADS ?= 1
 export OMP_WAIT_POLICY ?= PASSIVE
 
-.PHONY: setup test lock bench bench-train clean-venv tables figures all replay train clean-results
+.PHONY: setup test lock bench bench-train clean-venv tables figures all replay train clean-results campaign
 
 setup: $(STAMP)
 
@@ -72,6 +72,16 @@ replay: setup
 SEED ?= 0
 train: setup
 	$(PY) -m herdrl train --policy $(POLICY) --scenario $(SCENARIO) --seed $(SEED) --resume
+
+# The training campaign: every run of the plan file (herdrl/campaign.py), at most WORKERS at a
+# time through submitit (local processes here, a SLURM job array where srun exists), each
+# finished run evaluated into the results cache. Finished runs are skipped, killed ones resume
+# from last.pt: rerun it after any stop. CAMPAIGN_ARGS=--dry-run lists the runs and their state.
+PLAN ?= campaign/plan.toml
+WORKERS ?= 2
+CAMPAIGN_ARGS ?=
+campaign: setup
+	$(PY) -m herdrl campaign $(PLAN) --workers $(WORKERS) $(CAMPAIGN_ARGS)
 
 # Drop cached evaluations (committed per-checkpoint results in data/results/cache/).
 clean-results:

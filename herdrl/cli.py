@@ -1,4 +1,4 @@
-"""Command line: `python -m herdrl {cases,import-authors,evaluate,train,record} ...`.
+"""Command line: `python -m herdrl {cases,import-authors,evaluate,train,campaign,record} ...`.
 
 Bad input (scenario strings, numbers, case ranges, impossible placements, output paths that
 cannot be written, unreadable checkpoints, --resume options that contradict the saved run) ends
@@ -73,6 +73,16 @@ def _safety_space(text: str) -> float:
     if not (math.isfinite(value) and 0.0 <= value <= SAFETY_SPACE_MAX):
         raise argparse.ArgumentTypeError(
             f"expected a finite number >= 0 (metres, at most {SAFETY_SPACE_MAX:g}), got {text!r}")
+    return value
+
+
+def _poll_seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and 0.05 <= value <= 3600):
+        raise argparse.ArgumentTypeError(f"expected seconds in 0.05..3600, got {text!r}")
     return value
 
 
@@ -168,6 +178,43 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--resume", action="store_true",
                     help="continue the run in OUT from OUT/last.pt (see above)")
     tr.add_argument("--no-progress", action="store_true")
+
+    camp = sub.add_parser(
+        "campaign", help="train and evaluate every run of a plan file (submitit jobs)",
+        description="Train and evaluate the runs a plan file lists (herdrl/campaign.py; "
+                    "campaign/plan.toml is the paper's campaign). Finished runs are skipped, "
+                    "killed ones resume from last.pt, each finished run is evaluated into the "
+                    "results cache. Jobs go through submitit: local processes (at most "
+                    "--workers at a time) or a SLURM job array.")
+    camp.add_argument("plan", help="the plan file (TOML), e.g. campaign/plan.toml")
+    camp.add_argument("--workers", type=_positive, default=2,
+                      help="jobs at a time (default 2: one per core here; SLURM: the array's "
+                           "parallelism)")
+    camp.add_argument("--cluster", choices=("auto", "local", "slurm", "debug"), default="auto",
+                      help="submitit executor: auto (SLURM where srun exists, else local), "
+                           "local processes, slurm, or debug (in this process, one by one)")
+    camp.add_argument("--dry-run", action="store_true",
+                      help="list the runs and where each stands; submit nothing (with "
+                           "--cluster slurm: print the sbatch script too)")
+    camp.add_argument("--no-eval", action="store_true", help="train only, evaluate nothing")
+    camp.add_argument("--jobs-dir", default=None,
+                      help="submitit's job folder: pickles and logs (default "
+                           "results/campaign/<plan name>)")
+    camp.add_argument("--poll", type=_poll_seconds, default=10.0,
+                      help="seconds between progress checks (default 10)")
+    camp.add_argument("--slurm-partition", default=None)
+    camp.add_argument("--slurm-time", type=_positive, default=24 * 60,
+                      help="minutes per job (default 1440); a job that runs out is requeued "
+                           "and resumes from last.pt")
+    camp.add_argument("--slurm-cpus", type=_positive, default=2,
+                      help="CPUs per job (default 2: the trainer and its validation process)")
+    camp.add_argument("--slurm-mem-gb", type=_positive, default=8, help="default 8")
+    camp.add_argument("--slurm-setup", action="append", default=[], metavar="LINE",
+                      help="a shell line run before each job, e.g. 'module load python'; "
+                           "repeatable")
+    camp.add_argument("--slurm-param", action="append", default=[], metavar="KEY=VALUE",
+                      help="any other sbatch option, e.g. account=proj or qos=long; "
+                           "repeatable")
 
     rec = sub.add_parser("record", help="record episodes as a rerun .rrd replay")
     rec.add_argument("--checkpoint", action="append", default=[],
@@ -364,6 +411,14 @@ def cmd_train(args) -> int:
     return train_cli(args)
 
 
+def cmd_campaign(args) -> int:
+    from herdrl.campaign import campaign_cli
+
+    if args.jobs_dir is not None:
+        _check_out(args.jobs_dir, "--jobs-dir", folder=True)
+    return campaign_cli(args)
+
+
 def cmd_record(args) -> int:
     from herdrl.record import record_cli
 
@@ -380,7 +435,7 @@ def main(argv=None) -> int:
         git_revision()  # snapshot the code version before any long run
         handler = {"cases": cmd_cases, "evaluate": cmd_evaluate,
                    "import-authors": cmd_import_authors, "train": cmd_train,
-                   "record": cmd_record}[args.command]
+                   "record": cmd_record, "campaign": cmd_campaign}[args.command]
         return handler(args)
     except (ValueError, FileNotFoundError) as exc:
         sys.stderr.write(f"herdrl: error: {_one_line(exc)}\n")
