@@ -1,0 +1,264 @@
+"""The campaign runner (herdrl/campaign.py): plan files, run status, and a tiny plan run end to
+end through submitit's local executor, killed mid-way and resumed."""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from herdrl import campaign, registry
+from herdrl.campaign import PlanError, Run, parse_plan, read_plan, run_status
+from herdrl.cli import build_parser, main
+
+ROOT = Path(__file__).resolve().parents[1]
+PLAN = ROOT / "campaign" / "plan.toml"
+FAST = ("her-drl", "hor-drl", "her-drl-nocate", "hor-drl-nocate")
+
+
+def test_the_committed_plan_is_the_papers_campaign():
+    plan = read_plan(PLAN)
+    runs = plan.runs
+    assert len(runs) == 42 and len(set(runs)) == 42
+    count = {}
+    for r in runs:
+        count[r.scenario, r.profile] = count.get((r.scenario, r.profile), set()) | {r.method}
+        assert r.seed in (0, 1, 2) and r.settings == ()  # the full schedule, trainer defaults
+    assert count["5H", "paper"] == {"lstm-rl", "lm-sarl", "st2", "hor-drl", "her-drl"}
+    assert count["5H2O", "paper"] == {"lstm-rl", "lm-sarl", "st2", "hor-drl-nocate", "hor-drl",
+                                      "her-drl-nocate", "her-drl"}
+    assert count["5H2O", "authors"] == {"her-drl", "hor-drl"}
+    # the fast methods first, ST2 last
+    first_slow = next(i for i, r in enumerate(runs) if r.method not in FAST)
+    assert all(r.method not in FAST for r in runs[first_slow:])
+    assert {r.method for r in runs[-6:]} == {"st2"}
+    for r in runs:
+        if r.profile == "paper":  # the trainer's default folder, where the tables find "ours"
+            assert r.folder == registry.run_dir(r.method, r.scenario, r.seed) and r.registered
+        else:  # out of registry.find's sight (data/runs/<scenario>/<method>/seed*)
+            assert r.folder == (registry.RUNS_DIR / r.scenario / r.method / "authors-profile"
+                                / f"seed{r.seed}") and not r.registered
+    ev = plan.evaluation
+    assert (ev.cases, ev.st2_cases, ev.settings, ev.table2) == (1000, 100,
+                                                                ("new-goal", "stop"), True)
+    multi = next(r for r in runs if r.scenario == "5H2O" and r.method == "her-drl")
+    assert len(ev.targets(multi)) == 14 and ("8H2O", "stop", 1000) in ev.targets(multi)
+    st2 = next(r for r in runs if r.scenario == "5H" and r.method == "st2")
+    assert ev.targets(st2) == [("5H", "new-goal", 100), ("5H", "stop", 100)]
+
+
+def test_a_runs_train_arguments_are_the_train_command():
+    run = Run("her-drl", "5H2O", 1, "authors", Path("/x/seed1"), (("episodes", 40),),
+              (("checkpoint_every", 5),))
+    args = build_parser().parse_args(run.train_args())
+    assert (args.command, args.policy, str(args.scenario), args.seed, args.profile) == \
+        ("train", "her-drl", "5H2O", 1, "authors")
+    assert (args.episodes, args.checkpoint_every, args.out, args.resume, args.no_progress) == \
+        (40, 5, "/x/seed1", True, True)
+
+
+GOOD = """
+runs_dir = "runs"
+[[group]]
+scenario = "3H1O"
+methods = ["her-drl"]
+seeds = [0]
+"""
+
+
+@pytest.mark.parametrize("text, message", [
+    ('[[group]]\nscenario = "5H"\nmethods = ["her-drll"]\nseeds = [0]\n',
+     "group 1: unknown method 'her-drll'"),
+    ('[[group]]\nscenario = "5X2"\nmethods = ["her-drl"]\nseeds = [0]\n',
+     "group 1: bad scenario '5X2'"),
+    ('[[group]]\nscenarios = ["5H", "5h"]\nmethods = ["her-drl"]\nseeds = [0]\n',
+     "group 1: duplicate run 5H her-drl seed0 (already in group 1)"),
+    (('[[group]]\nscenario = "5H"\nmethods = ["her-drl"]\nseeds = [0]\n'
+      '[[group]]\nscenario = "5H"\nmethods = ["lm-sarl", "her-drl"]\nseeds = [1, 0]\n'),
+     "group 2: duplicate run 5H her-drl seed0 (already in group 1)"),
+    ('[[group]]\nscenario = "5H"\nmethods = ["her-drl-nocate"]\nseeds = [0]\n',
+     "group 1: her-drl-nocate on 5H"),
+    ('[[group]]\nscenario = "5H"\nmethods = ["her-drl"]\nseeds = [0]\nseed = 1\n',
+     "group 1: unknown key 'seed'"),
+    ('[[group]]\nprofile = "author"\nscenario = "5H"\nmethods = ["her-drl"]\nseeds = [0]\n',
+     "group 1: unknown profile 'author'"),
+    ('[[group]]\nscenario = "5H"\nmethods = ["her-drl"]\nseeds = [-1]\n',
+     "group 1: seeds must be integers >= 0"),
+    ('[[group]]\nscenario = "5H"\nmethods = []\nseeds = [0]\n',
+     "group 1: methods must be a non-empty list"),
+    ('[[group]]\nscenario = "5H"\nmethods = ["her-drl"]\nseeds = [0]\nepisodes = "10"\n',
+     "group 1: episodes must be an integer"),
+    ('[[group]]\nscenario = "5H"\nmethods = ["her-drl"]\nseeds = [0]\nepisodes = 50\n',
+     "episodes = 50 differ from the trainer's defaults"),
+    (('[defaults]\nhumans_after_goal = "stop"\n'
+      '[[group]]\nscenario = "5H"\nmethods = ["her-drl"]\nseeds = [0]\n'),
+     "humans_after_goal = 'stop' differ from the trainer's defaults"),
+    (('[evaluate]\nsettings = ["go"]\n[[group]]\nscenario = "5H"\nmethods = ["her-drl"]\n'
+      'seeds = [0]\n'), "[evaluate]: settings must list some of new-goal, stop"),
+    ('runs = 3\n', "unknown key 'runs'"),
+    ('runs_dir = "x"\n', "no [[group]] of runs"),
+    ('[[group]\n', "not valid TOML"),
+])
+def test_plan_mistakes_are_named(text, message):
+    with pytest.raises(PlanError, match="^plan.toml") as err:
+        parse_plan(text, "plan.toml")
+    assert message in str(err.value)
+
+
+def test_settings_off_the_defaults_need_a_runs_dir_of_their_own(tmp_path):
+    plan = parse_plan(GOOD + "episodes = 8\nval_cases = 2\nthreads = 1\n", tmp_path / "p.toml")
+    (run,) = plan.runs
+    assert run.folder == tmp_path / "runs" / "3H1O" / "her-drl" / "seed0"
+    assert run.settings == (("episodes", 8), ("val_cases", 2)) and not run.registered
+    assert run.options == (("threads", 1),)
+
+
+def test_the_command_line_names_a_bad_plan_in_one_line(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[[group]]\nscenario = "5H"\nmethods = ["nope"]\nseeds = [0]\n')
+    assert main(["campaign", str(bad), "--dry-run"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("herdrl: error: bad.toml group 1: unknown method 'nope'")
+    assert err.count("\n") == 1
+    assert main(["campaign", str(tmp_path / "missing.toml")]) == 2
+    assert "no plan file" in capsys.readouterr().err
+
+
+def _write(folder: Path, config_episodes=None, train=(), val=(), best=False, last=False):
+    folder.mkdir(parents=True, exist_ok=True)
+    if config_episodes:
+        (folder / "config.json").write_text(json.dumps({"train": {"episodes": config_episodes}}))
+    if train:
+        (folder / "train_log.csv").write_text(
+            "episode,wall_time_s\n" + "".join(f"{e},{w}\n" for e, w in train))
+    if val:
+        (folder / "val_log.csv").write_text("episode,best\n" + "".join(f"{e},1\n" for e in val))
+    for name, want in (("best.pt", best), ("last.pt", last)):
+        if want:
+            (folder / name).write_bytes(b"x")
+
+
+def test_run_status_and_eta(tmp_path):
+    run = Run("her-drl", "5H2O", 0, "paper", tmp_path / "r")
+    assert run_status(run).state == "not started" and run_status(run).total == 15_000
+    _write(run.folder, 15_000, train=[(100, 50.0), (200, 100.0)], val=[0], best=True,
+           last=True)
+    status = run_status(run)
+    assert (status.state, status.episode, status.resumable) == ("partial", 200, True)
+    assert status.eta_s() == pytest.approx(14_800 * 0.5)
+    assert status.describe() == "episode 200 of 15000"
+    _write(run.folder, 15_000, val=[0, 500, 15_000])
+    assert run_status(run).state == "finished"
+    assert campaign._duration(7400) == "2h03m" and campaign._duration(59) == "59s"
+
+
+def test_the_slurm_script_is_one_array_of_at_most_workers_jobs(tmp_path):
+    slurm = campaign.Slurm(partition="cpu", time_min=600, cpus=2, mem_gb=6,
+                           setup=("module load python",), extra=(("account", "proj"),))
+    text = campaign.sbatch_preview(tmp_path, slurm, workers=3, count=42)
+    for line in ("#SBATCH --array=0-41%3", "#SBATCH --partition=cpu", "#SBATCH --time=600",
+                 "#SBATCH --cpus-per-task=2", "#SBATCH --mem=6GB", "#SBATCH --account=proj",
+                 "#SBATCH --signal=USR2@90", "module load python", "submitit.core._submit"):
+        assert line in text, line
+
+
+# -- end to end: submitit's local executor, killed and resumed ------------------------------
+
+TINY_PLAN = """
+runs_dir = "runs"
+[defaults]
+num_envs = 2
+val_every = 4
+val_cases = 2
+log_every = 2
+checkpoint_every = 2
+val_workers = 0
+[evaluate]
+cases = 2
+settings = ["new-goal"]
+table2 = false
+[[group]]
+scenario = "3H1O"
+methods = ["her-drl"]
+seeds = [0]
+episodes = 4
+[[group]]
+scenario = "3H1O"
+methods = ["her-drl"]
+seeds = [1]
+episodes = 30
+"""
+
+
+def _rows(folder: Path) -> list[dict]:
+    with (folder / "train_log.csv").open() as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_a_tiny_campaign_killed_and_resumed(tmp_path, monkeypatch):
+    plan_path = tmp_path / "plan.toml"
+    plan_path.write_text(TINY_PLAN)
+    plan = read_plan(plan_path)
+    short, long = plan.runs
+    monkeypatch.setenv("HERDRL_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.delenv("HERDRL_CACHE_READ", raising=False)
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "OMP_WAIT_POLICY": "PASSIVE"}
+    cmd = [sys.executable, "-m", "herdrl", "campaign", str(plan_path), "--workers", "2",
+           "--cluster", "local", "--jobs-dir", str(tmp_path / "jobs"), "--poll", "0.3"]
+    with (tmp_path / "first.out").open("w") as out:
+        child = subprocess.Popen(cmd, env=env, cwd=tmp_path, stdout=out,
+                                 stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not (run_status(short, check_lock=False).state == "finished"
+                   and (long.folder / "last.pt").is_file()
+                   and run_status(long, check_lock=False).episode >= 4):
+            assert child.poll() is None, (tmp_path / "first.out").read_text()
+            assert time.monotonic() < deadline, "the campaign made no progress in 120 s"
+            time.sleep(0.1)
+        # the whole campaign at once: itself, submitit's controllers, the jobs (trainers)
+        os.killpg(child.pid, signal.SIGKILL)
+    finally:
+        child.wait()
+    first = (tmp_path / "first.out").read_text()
+    assert "2 running" in first  # both jobs ran side by side (--workers 2)
+    assert run_status(long, check_lock=False).state == "partial", "killed too late"
+    deadline = time.monotonic() + 10
+    while campaign.folder_locked(long.folder):  # every process of the jobs is gone
+        assert time.monotonic() < deadline
+        time.sleep(0.1)
+    before = _rows(long.folder)
+    kept = {name: (short.folder / name).read_bytes()
+            for name in ("best.pt", "config.json", "train_log.csv", "val_log.csv")}
+
+    again = subprocess.run(cmd, env=env, cwd=tmp_path, capture_output=True, text=True,
+                           timeout=180, check=False)
+    (tmp_path / "second.out").write_text(again.stdout + again.stderr)
+    assert again.returncode == 0, again.stdout + again.stderr
+    assert "campaign finished: 2 of 2 runs done" in again.stdout
+    assert f"started {long.name} (episode " in again.stdout
+    # the finished run was not trained again
+    assert {n: (short.folder / n).read_bytes() for n in kept} == kept
+    if f"started {short.name}" in again.stdout:  # killed before its evaluation: only that
+        assert f"done {short.name} (already trained, 1 evaluations computed)" in again.stdout
+    # the killed run continued from its last.pt: the rows up to it are the ones written
+    # before the kill (wall times included), and it ran to its end
+    config = json.loads((long.folder / "config.json").read_text())
+    (resumed,) = config["resumed"]
+    assert 2 <= resumed["episode"] < 30
+    after = _rows(long.folder)
+    assert [int(r["episode"]) for r in after] == list(range(2, 31, 2))
+    upto = [r for r in before if int(r["episode"]) <= resumed["episode"]]
+    assert upto and after[:len(upto)] == upto
+    assert run_status(long).state == run_status(short).state == "finished"
+    # both evaluated into the (temporary) results cache
+    entries = sorted(p.name for p in (tmp_path / "cache").glob("*_3H1O_paper_numba_new-goal_"
+                                                               "test0-1.json"))
+    assert len(entries) == 2
+    assert [campaign.missing_evaluations(r, plan.evaluation) for r in plan.runs] == [[], []]
