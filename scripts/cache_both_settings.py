@@ -57,12 +57,13 @@ def main() -> None:
     parser.add_argument("--methods", nargs="+", default=list(TABLE_II_ORDER))
     parser.add_argument("--st2", action="store_true", help="also ST2 in Table II (slow)")
     parser.add_argument("--st2-cases", type=int, default=100)
+    parser.add_argument("--settings", nargs="+", choices=SETTINGS, default=list(SETTINGS))
     args = parser.parse_args()
     if "I" in args.table:
         for (variant, folder), method in AUTHORS_MODELS.items():
             if method not in args.methods:
                 continue
-            for setting in SETTINGS:
+            for setting in args.settings:
                 res = adopt_or_compute(variant, folder, method, setting, args.st2_cases)
                 print(f"I  {variant:6s} {method:15s} {setting:8s} {res.label:6s} "
                       f"SR {res.summary['success_rate']:.3f}", flush=True)
@@ -75,7 +76,7 @@ def main() -> None:
                 print(f"II {method}: not imported, skipped")
                 continue
             for scenario in TABLE_II_SCENARIOS:
-                for setting in SETTINGS:
+                for setting in args.settings:
                     start = time.perf_counter()
                     res = rc.lookup(refs[0], scenario, humans_after_goal=setting,
                                     cases=_cases(method, args.st2_cases))
