@@ -41,6 +41,7 @@ its time limit or is preempted is requeued (submitit's checkpointing) and resume
 from __future__ import annotations
 
 import csv
+import json
 import os
 import signal
 import sys
@@ -594,11 +595,50 @@ def _needs_work(run: Run, evaluation: Evaluation) -> bool:
     return bool(evaluation.enabled and missing_evaluations(run, evaluation))
 
 
+SUBMITTED = "submitted.json"  # SLURM: run folder -> job id, to find queued jobs again
+SLURM_ACTIVE = ("PENDING", "RUNNING", "REQUEUED", "CONFIGURING", "COMPLETING", "SUSPENDED",
+                "RESIZING", "REQUEUE_HOLD", "REQUEUE_FED")
+
+
+def _read_submitted(folder: Path) -> dict[str, str]:
+    try:
+        return dict(json.loads((Path(folder) / SUBMITTED).read_text()))
+    except (OSError, ValueError, TypeError):
+        return {}
+
+
+def _record_submitted(folder: Path, jobs: dict[Run, object]) -> None:
+    from herdrl.atomic import atomic_write_text
+
+    known = _read_submitted(folder)
+    known.update({str(run.folder): str(job.job_id) for run, job in jobs.items()})
+    atomic_write_text(Path(folder) / SUBMITTED, json.dumps(known, indent=1) + "\n")
+
+
+def _slurm_job_still_there(folder: Path, run: Run):
+    """The SLURM job this campaign's job folder submitted for `run`, if it is still queued or
+    running (a rerun of the campaign watches it instead of submitting the run again)."""
+    job_id = _read_submitted(folder).get(str(run.folder))
+    if not job_id:
+        return None
+    import submitit
+
+    job = submitit.SlurmJob(folder=Path(folder) / "%j", job_id=job_id)
+    try:
+        state = job.state
+    except Exception:  # noqa: BLE001 - sacct unreachable: submit again (the lock guards)
+        return None
+    return job if str(state).split()[0] in SLURM_ACTIVE else None
+
+
 def run_campaign(plan: Plan, *, workers: int = 2, cluster: str = "auto",
                  slurm: Slurm | None = None, jobs_dir: Path | str | None = None,
-                 evaluate: bool = True, poll_s: float = 10.0, out=None) -> int:
+                 evaluate: bool = True, poll_s: float = 10.0, wait: bool = True,
+                 out=None) -> int:
     """Train and evaluate every run of `plan` that is not done: at most `workers` jobs at a
-    time. Returns 0 when every run is done, 1 if a job failed (the others go on)."""
+    time. Returns 0 when every run is done, 1 if a job failed (the others go on).
+    wait=False (SLURM only): submit the job array and return; a later call finds the jobs
+    still queued or running (`submitted.json` in the job folder) and does not resubmit them."""
     out = out or sys.stdout
 
     def say(text: str) -> None:
@@ -615,9 +655,19 @@ def run_campaign(plan: Plan, *, workers: int = 2, cluster: str = "auto",
     if not todo:
         return 0
     executor = make_executor(cluster, folder, workers, slurm)
+    if not wait and executor.cluster != "slurm":
+        raise ValueError(f"argument --no-wait: only with SLURM (the {executor.cluster} "
+                         "executor's jobs need the campaign running)")
     say(f"submitit {executor.cluster} executor, at most {workers} at a time; job logs in "
         f"{folder}")
     queue, active, elsewhere, failed = deque(todo), {}, [], []
+    if executor.cluster == "slurm":
+        for run in list(queue):
+            job = _slurm_job_still_there(folder, run)
+            if job is not None:
+                queue.remove(run)
+                active[run] = job
+                say(f"{run.name}: job {job.job_id} is still queued or running; watching it")
     last_line = None
     previous = signal.getsignal(signal.SIGTERM)
 
@@ -635,6 +685,11 @@ def run_campaign(plan: Plan, *, workers: int = 2, cluster: str = "auto",
                 for run, job in zip(batch, jobs):
                     active[run] = job
                     say(f"submitted {run.name}: job {job.job_id}")
+                _record_submitted(folder, dict(zip(batch, jobs)))
+            if not wait:
+                say(f"{len(active)} SLURM jobs queued or running; run the campaign again to "
+                    "watch them (or with --dry-run to see where the runs stand)")
+                return 0
             while executor.cluster != "slurm" and queue and \
                     len(active) + len(elsewhere) < workers:
                 run = queue.popleft()
@@ -643,7 +698,7 @@ def run_campaign(plan: Plan, *, workers: int = 2, cluster: str = "auto",
                     say(f"{run.name}: held by another process; waiting for it")
                     continue
                 where = run_status(run, check_lock=False).describe()
-                job = active[run] = executor.submit(RunJob(), run, evaluation)
+                job = active[run] = _submit(executor, folder, run, evaluation)
                 say(f"started {run.name} ({where}): job {job.job_id}, log {job.paths.stdout}")
             for run, job in list(active.items()):
                 if not job.done():
@@ -682,8 +737,18 @@ def run_campaign(plan: Plan, *, workers: int = 2, cluster: str = "auto",
                 time.sleep(poll_s)
     except KeyboardInterrupt:
         if executor.cluster == "local":
+            # Ctrl-C reached the jobs too (one process group): give them a moment to end on
+            # their own, then stop the others (a SIGTERM or a kill -INT of this process only)
+            try:
+                deadline = time.monotonic() + 5
+                while time.monotonic() < deadline and \
+                        not all(job.done() for job in active.values()):
+                    time.sleep(0.1)
+            except KeyboardInterrupt:
+                pass
             for job in active.values():
-                job.cancel(check=False)
+                if not job.done():
+                    job.cancel(check=False)
             where = "the running jobs were stopped"
         elif executor.cluster == "slurm":
             where = "the SLURM jobs go on (scancel them to stop)"
@@ -703,6 +768,35 @@ def _job_error(err: Exception) -> str:
     lines = [line.strip() for line in text.splitlines()
              if line.strip() and not set(line.strip()) <= {"-"}]
     return lines[-1] if lines else type(err).__name__
+
+
+class _StderrInto:
+    """fd 2 into a log file for a moment: the processes started meanwhile (submitit's local
+    job controllers, which print a traceback when Ctrl-C reaches them) inherit it; this
+    process's stderr is back afterwards."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+
+    def __enter__(self):
+        sys.stderr.flush()
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.saved = os.dup(2)
+        with self.path.open("ab") as fh:
+            os.dup2(fh.fileno(), 2)
+        return self
+
+    def __exit__(self, *exc):
+        os.dup2(self.saved, 2)
+        os.close(self.saved)
+        return False
+
+
+def _submit(executor, folder: Path, run: Run, evaluation: Evaluation):
+    if executor.cluster != "local":
+        return executor.submit(RunJob(), run, evaluation)
+    with _StderrInto(Path(folder) / "controllers.log"):
+        return executor.submit(RunJob(), run, evaluation)
 
 
 def _running(job) -> bool:
@@ -742,7 +836,8 @@ def _campaign_cli(args) -> int:
                                  len(todo)))
         return 0
     return run_campaign(plan, workers=args.workers, cluster=args.cluster, slurm=slurm,
-                        jobs_dir=args.jobs_dir, evaluate=not args.no_eval, poll_s=args.poll)
+                        jobs_dir=args.jobs_dir, evaluate=not args.no_eval, poll_s=args.poll,
+                        wait=not args.no_wait)
 
 
 def _key_value(text: str) -> tuple[str, str]:

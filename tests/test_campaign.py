@@ -168,6 +168,24 @@ def test_the_slurm_script_is_one_array_of_at_most_workers_jobs(tmp_path):
         assert line in text, line
 
 
+def test_a_rerun_watches_the_slurm_jobs_still_queued(tmp_path, monkeypatch):
+    import submitit
+
+    states = {"7_0": "PENDING", "7_1": "COMPLETED", "7_2": "CANCELLED by 12"}
+
+    class FakeJob:
+        def __init__(self, folder, job_id):
+            self.job_id, self.state = job_id, states[job_id]
+
+    monkeypatch.setattr(submitit, "SlurmJob", FakeJob)
+    runs = [Run("her-drl", "5H", k, "paper", tmp_path / f"seed{k}") for k in range(4)]
+    campaign._record_submitted(tmp_path, {runs[0]: FakeJob(None, "7_0"),
+                                          runs[1]: FakeJob(None, "7_1")})
+    campaign._record_submitted(tmp_path, {runs[2]: FakeJob(None, "7_2")})  # merged
+    found = [campaign._slurm_job_still_there(tmp_path, r) for r in runs]
+    assert found[0].job_id == "7_0" and found[1:] == [None, None, None]
+
+
 # -- end to end: submitit's local executor, killed and resumed ------------------------------
 
 TINY_PLAN = """
