@@ -40,6 +40,7 @@ its time limit or is preempted is requeued (submitit's checkpointing) and resume
 """
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import os
@@ -447,17 +448,36 @@ def execute(run: Run, evaluation: Evaluation, log=print) -> dict:
         if status.state != "finished":
             args = run.train_args()
             log(f"{run.name}: python -m herdrl {' '.join(args)}")
-            code = herdrl_main(args)
+            tee = _Tee(sys.stderr)
+            with contextlib.redirect_stderr(tee):
+                code = herdrl_main(args)
             sys.stdout.flush()
             if code != 0:
-                raise RuntimeError(f"{run.name}: training ended with status {code} (the "
-                                   "herdrl line above says why)")
+                why = next((line for line in reversed(tee.lines) if line.startswith("herdrl:")),
+                           f"exit status {code}")
+                raise RuntimeError(f"{run.name}: training failed: {why}")
             outcome = "trained"
         computed = evaluate_run(run, evaluation, log)
     finally:
         if fd is not None:
             os.close(fd)
     return {"run": run.name, "outcome": outcome, "evaluations_computed": computed}
+
+
+class _Tee:
+    """A stderr that also keeps the lines written to it (the trainer's one-line errors)."""
+
+    def __init__(self, stream):
+        self.stream, self.lines, self._part = stream, [], ""
+
+    def write(self, text: str) -> int:
+        self._part += text
+        *done, self._part = self._part.split("\n")
+        self.lines = (self.lines + [d.strip() for d in done])[-20:]
+        return self.stream.write(text)
+
+    def flush(self) -> None:
+        self.stream.flush()
 
 
 try:  # submitit requeues a Checkpointable job that times out or is preempted on SLURM

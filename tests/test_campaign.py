@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 
 from herdrl import campaign, registry
+from herdrl.atomic import folder_lock
 from herdrl.campaign import PlanError, Run, parse_plan, read_plan, run_status
 from herdrl.cli import build_parser, main
 
@@ -184,6 +185,25 @@ def test_a_rerun_watches_the_slurm_jobs_still_queued(tmp_path, monkeypatch):
     campaign._record_submitted(tmp_path, {runs[2]: FakeJob(None, "7_2")})  # merged
     found = [campaign._slurm_job_still_there(tmp_path, r) for r in runs]
     assert found[0].job_id == "7_0" and found[1:] == [None, None, None]
+
+
+def test_a_job_trains_once_and_names_a_plan_that_contradicts_its_run(tmp_path):
+    tiny = (("episodes", 2), ("log_every", 2), ("num_envs", 2), ("val_cases", 1),
+            ("val_every", 2))
+    run = Run("her-drl", "3H1O", 0, "paper", tmp_path / "seed0", tiny, (("val_workers", 0),))
+    off = campaign.Evaluation(enabled=False)
+    assert campaign.execute(run, off, log=lambda text: None)["outcome"] == "trained"
+    assert run_status(run).state == "finished"
+    assert campaign.execute(run, off, log=lambda text: None)["outcome"] == "already trained"
+    with folder_lock(run.folder):  # another process on it: the job leaves it alone
+        assert campaign.execute(run, off)["outcome"] == "busy"
+    (run.folder / "val_log.csv").unlink()  # no longer finished: it would resume ...
+    longer = Run(run.method, run.scenario, 0, "paper", run.folder,
+                 (("episodes", 4), *tiny[1:]), run.options)
+    with pytest.raises(RuntimeError, match="training failed: herdrl: error: argument "
+                                           "--episodes: the run in .* was started with "
+                                           "--episodes 2"):
+        campaign.execute(longer, off, log=lambda text: None)  # ... but not with other settings
 
 
 # -- end to end: submitit's local executor, killed and resumed ------------------------------
