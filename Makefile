@@ -15,12 +15,26 @@ setup: $(STAMP)
 
 # The lock pins every package (transitive ones included), so it is installed with --no-deps:
 # that keeps pyrvo (the real RVO2, used as the ORCA reference) from pulling in its unneeded
-# simulator dependency, and the exact torch==2.13.0 pin takes the local CPU wheel.
+# simulator dependency, and the exact torch==2.13.0 pin takes the local CPU wheel on the
+# project machines. Elsewhere PyPI's torch 2.13.0 for Linux is a CUDA build: scripts/
+# setup_check.py then warns and installs the CUDA runtime packages it declares (several GB),
+# so that it imports. For the CPU build instead, take torch from PyTorch's CPU index first
+# (its 2.13.0+cpu satisfies the pin, so the lock keeps it):
+#   make clean-venv && make setup TORCH_INDEX=https://download.pytorch.org/whl/cpu
+# Pythons: every pin has a wheel for CPython 3.11, 3.12 and 3.13 on Linux x86_64 with glibc
+# >= 2.28 (torch's wheels are manylinux_2_28); 3.14 lacks a pyrvo wheel (pip builds its sdist
+# with scikit-build-core: CMake and a C++ compiler; untried), 3.10 is too old (numpy, pandas,
+# contourpy, ... need 3.11). Checked without installing anything:
+#   $(PY) scripts/setup_check.py wheels --python-version 3.11 3.12 3.13 3.14
+# (pip install --dry-run --no-deps --only-binary=:all: --python-version X.Y would agree, but
+# downloads every wheel.) The lock is compiled for Linux: other systems' markers are not in it.
+TORCH_INDEX ?=
 $(STAMP): environment.lock pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(if $(TORCH_INDEX),$(PY) scripts/setup_check.py torch-index $(TORCH_INDEX))
 	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps -r environment.lock
 	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
-	$(PY) -c "import torch, sys; sys.exit('torch is a CUDA build; expected the CPU wheel' if torch.version.cuda else 0)"
+	$(PY) scripts/setup_check.py check
 	touch $(STAMP)
 
 test: setup
