@@ -29,6 +29,7 @@ MULTI = ("lstm-rl", "lm-sarl", "st2", "hor-drl-nocate", "hor-drl", "her-drl-noca
 BASELINES = ("lstm-rl", "lm-sarl", "st2")
 TABLE_II_METHODS = ("lstm-rl", "lm-sarl", "st2", "her-drl")
 SERIES = (("5H2O", "5H3O", "5H4O", "5H5O"), ("5H2O", "6H2O", "7H2O", "8H2O"))
+NON_TIME_METRICS = (  # every column but AT"success_rate", "collision_rate", "danger_frequency", "min_dist_in_danger")
 SMOOTHNESS = {"heading_change": "rad", "mean_abs_jerk": "m/s³", "path_length": "m"}
 
 
@@ -246,9 +247,7 @@ def numeric_gap(src, e: Estimate, claimed: float, kind: str, digits: int, unit: 
 # -- the claims -----------------------------------------------------------------------------
 
 def _best(src, scenario, others):
-    return better_in(src, "her-drl", others, scenario,
-                     ("success_rate", "collision_rate", "danger_frequency",
-                      "min_dist_in_danger"))
+    return better_in(src, "her-drl", others, scenario, NON_TIME_METRICS)
 
 
 def _at_gap(src, scenario, others, claimed):
@@ -312,20 +311,12 @@ def _category_helps(src, with_cat, without):
 
 
 def _trade(src):
-    sr = _direction(src.diff("her-drl-nocate", "hor-drl-nocate", "5H2O", "success_rate"), True)
-    at = _direction(src.diff("her-drl-nocate", "hor-drl-nocate", "5H2O", "nav_time"), True)
-    dr = _direction(src.diff("her-drl-nocate", "hor-drl-nocate", "5H2O", "danger_frequency"),
-                    True)
-    texts = [f"{COLUMNS[m][0]} {src.diff('her-drl-nocate', 'hor-drl-nocate', '5H2O', m).text(_digits(m))}"
-             for m in ("success_rate", "nav_time", "danger_frequency")]
-    return Finding(_combine([sr, at, dr]), "HeR-nocate − HoR-nocate: " + "; ".join(texts))
-
-
-def _her_beats_hor(src):
-    found = better_in(src, "her-drl", ("hor-drl",), "5H2O",
-                      ("success_rate", "collision_rate", "danger_frequency",
-                       "min_dist_in_danger"))
-    return found
+    """HeR-DRL-nocate beats HoR-DRL-nocate in SR, and is slower (AT) and less comfortable (DR)."""
+    diffs = {m: src.diff("her-drl-nocate", "hor-drl-nocate", "5H2O", m)
+             for m in ("success_rate", "nav_time", "danger_frequency")}
+    texts = [f"{COLUMNS[m][0]} {e.text(_digits(m))}" for m, e in diffs.items()]
+    return Finding(_combine([_direction(e, True) for e in diffs.values()]),
+                   "HeR-DRL-nocate − HoR-DRL-nocate: " + "; ".join(texts))
 
 
 def _smoothest(src, scenario, others):
@@ -381,7 +372,8 @@ CLAIMS: tuple[Claim, ...] = (
           "HeR-DRL-nocate trades efficiency (AT) and comfort (DR) for SR against HoR-DRL-nocate",
           _trade),
     Claim("her-vs-hor", "ablation, 5H2O",
-          "HeR-DRL beats HoR-DRL on every metric except AT", _her_beats_hor),
+          "HeR-DRL beats HoR-DRL on every metric except AT",
+          lambda s: better_in(s, "her-drl", ("hor-drl",), "5H2O", NON_TIME_METRICS)),
     Claim("smooth-single", "Figure 5, 5H",
           "HeR-DRL's path has the fewest abrupt changes of direction",
           lambda s: _smoothest(s, "5H", SINGLE)),
