@@ -29,7 +29,7 @@ MULTI = ("lstm-rl", "lm-sarl", "st2", "hor-drl-nocate", "hor-drl", "her-drl-noca
 BASELINES = ("lstm-rl", "lm-sarl", "st2")
 TABLE_II_METHODS = ("lstm-rl", "lm-sarl", "st2", "her-drl")
 SERIES = (("5H2O", "5H3O", "5H4O", "5H5O"), ("5H2O", "6H2O", "7H2O", "8H2O"))
-NON_TIME_METRICS = (  # every column but AT"success_rate", "collision_rate", "danger_frequency", "min_dist_in_danger")
+NON_TIME_METRICS = ("success_rate", "collision_rate", "danger_frequency", "min_dist_in_danger")
 SMOOTHNESS = {"heading_change": "rad", "mean_abs_jerk": "m/s³", "path_length": "m"}
 
 
