@@ -256,18 +256,15 @@ def interpreter_kernel():
     (spec / "kernel.json").write_text(json.dumps({
         "argv": [sys.executable, "-m", "ipykernel_launcher", "-f", "{connection_file}"],
         "display_name": f"herdrl ({sys.executable})", "language": "python"}))
-    saved = {k: os.environ.get(k) for k in ("JUPYTER_PATH", "PYTHONPATH")}
-    os.environ["JUPYTER_PATH"] = os.pathsep.join(filter(None, [str(tmp), saved["JUPYTER_PATH"]]))
+    def prepend(name: str, first: Path) -> str:
+        return os.pathsep.join(filter(None, [str(first), os.environ.get(name)]))
+
     # the kernel imports this checkout even where herdrl is not installed
-    os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT), saved["PYTHONPATH"]]))
     try:
-        yield KERNEL_NAME
+        with _environ({"JUPYTER_PATH": prepend("JUPYTER_PATH", tmp),
+                       "PYTHONPATH": prepend("PYTHONPATH", ROOT)}):
+            yield KERNEL_NAME
     finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
         shutil.rmtree(tmp, ignore_errors=True)
 
 
