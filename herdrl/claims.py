@@ -284,20 +284,23 @@ def _decline(src):
 
 
 def _second_to_st2(src):
+    """Per Table II scenario: ST2 above HeR-DRL above LSTM-RL and LM-SARL in SR, and HeR-DRL
+    better than ST2 in CR, DR and MD."""
     verdicts, notes = [], []
     for s in TABLE_II_SCENARIOS:
-        e = src.diff("st2", "her-drl", s, "success_rate")
-        verdicts.append(_direction(e, True))
-        for b in ("lstm-rl", "lm-sarl"):
-            verdicts.append(_direction(src.diff("her-drl", b, s, "success_rate"), True))
-        for metric in ("collision_rate", "danger_frequency", "min_dist_in_danger"):
-            e = src.diff("her-drl", "st2", s, metric)
+        checks = [("st2", "her-drl", "success_rate"), ("her-drl", "lstm-rl", "success_rate"),
+                  ("her-drl", "lm-sarl", "success_rate")]
+        checks += [("her-drl", "st2", m)
+                   for m in ("collision_rate", "danger_frequency", "min_dist_in_danger")]
+        for a, b, metric in checks:
+            e = src.diff(a, b, s, metric)
             v = _direction(e, _better_sign(metric) > 0)
             verdicts.append(v)
             if v != SUPPORTED:
-                notes.append(f"{s} {COLUMNS[metric][0]} {e.text(_digits(metric))}")
-    return Finding(_combine(verdicts), "HeR-DRL not better than ST2 in: " + ", ".join(notes)
-                   if notes else "SR second to ST2 and better CR, DR, MD in all six")
+                notes.append(f"{s} {COLUMNS[metric][0]} {_name(a)} − {_name(b)} "
+                             f"{e.text(_digits(metric))}")
+    return Finding(_combine(verdicts), "not as claimed: " + ", ".join(notes) if notes else
+                   "SR second to ST2 and better CR, DR, MD in all six")
 
 
 def _at_lag(src):
