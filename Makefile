@@ -66,8 +66,11 @@ tables: setup
 	$(PY) -m herdrl.reproduce table1 table2 ablation claims $(TABLE_PARAMS)
 
 # Figure 5 (trajectories) and the learning curves, PNG + PDF under paper_figures/.
+# Built as a fresh clone builds them, like the tables (FIGURE_PARAMS= redraws with the imported
+# authors' checkpoints and refreshes the rollout cache from them).
+FIGURE_PARAMS ?= --as-fresh-clone
 figures: setup
-	$(PY) -m herdrl.reproduce trajectories training_curves
+	$(PY) -m herdrl.reproduce trajectories training_curves $(FIGURE_PARAMS)
 
 all: tables figures
 

@@ -58,6 +58,8 @@ def main() -> None:
     parser.add_argument("--st2", action="store_true", help="also ST2 in Table II (slow)")
     parser.add_argument("--st2-cases", type=int, default=100)
     parser.add_argument("--settings", nargs="+", choices=SETTINGS, default=list(SETTINGS))
+    parser.add_argument("--scenarios", nargs="+", choices=TABLE_II_SCENARIOS,
+                        default=list(TABLE_II_SCENARIOS), help="Table II scenarios to run")
     args = parser.parse_args()
     if "I" in args.table:
         for (variant, folder), method in AUTHORS_MODELS.items():
@@ -75,7 +77,7 @@ def main() -> None:
             if not refs:
                 print(f"II {method}: not imported, skipped")
                 continue
-            for scenario in TABLE_II_SCENARIOS:
+            for scenario in args.scenarios:
                 for setting in args.settings:
                     start = time.perf_counter()
                     res = rc.lookup(refs[0], scenario, humans_after_goal=setting,
