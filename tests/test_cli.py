@@ -209,15 +209,19 @@ def test_a_training_state_given_as_checkpoint_is_explained(capsys, tmp_path):
     assert "weights_only" not in err
 
 
+TRACKED_CHECKPOINT = Path(__file__).resolve().parents[1] / "data/runs/5H2O/her-drl/seed0/best.pt"
+
+
+@pytest.mark.skipif(not TRACKED_CHECKPOINT.is_file(), reason="the committed HeR-DRL run is absent")
 def test_ctrl_c_is_one_line_exit_130_and_no_partial_file(tmp_path):
     out = tmp_path / "res" / "r.csv"
     child = subprocess.Popen(
-        [sys.executable, "-m", "herdrl", "evaluate", "--policy", "orca", "--scenario", "5H2O",
-         "--num-envs", "8", "--no-progress", "--out", str(out)],  # 1000 cases: minutes
+        [sys.executable, "-m", "herdrl", "evaluate", "--checkpoint", str(TRACKED_CHECKPOINT),
+         "--no-progress", "--out", str(out)],  # 1000 cases of a learned policy: ~30 s
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         # a shell that started pytest in the background may have left SIGINT ignored
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # noqa: PLW1509
-    time.sleep(4)  # started and running episodes
+    time.sleep(5)  # started and running episodes
     assert child.poll() is None, child.communicate()
     child.send_signal(signal.SIGINT)
     stdout, stderr = child.communicate(timeout=60)

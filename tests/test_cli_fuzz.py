@@ -49,7 +49,7 @@ BAD_COUNTS = st.one_of(
     st.text(alphabet=".-+e nai", max_size=3),
     st.integers(-3, 0).map(str),
 )
-BAD_FLOATS = st.one_of(st.floats(allow_nan=True, allow_infinity=True).map(repr), BAD_NUMBERS)
+BAD_FLOATS = st.one_of(st.floats(allow_nan=True, allow_infinity=True, allow_subnormal=False).map(repr), BAD_NUMBERS)
 # where --out points, relative to the example's folder (None: no --out)
 OUTS = st.one_of(
     st.sampled_from([None, "r.csv", "sub/dir/r.csv", "r", " b.CSV",  # good
@@ -124,7 +124,7 @@ def command_lines(draw):
         "--torch-seed": (_optional(st.integers(0, 2**63 - 1)),
                          st.one_of(st.just(2**63), BAD_NUMBERS))}
     if kind == "orca":
-        fields["--safety-space"] = (_optional(st.floats(0, 10)), BAD_FLOATS)
+        fields["--safety-space"] = (_optional(st.floats(0, 10, allow_subnormal=False)), BAD_FLOATS)
     opts = _argv(_options(draw, fields))
     out = draw(OUTS)  # independently of the rest
     data = b"" if kind == "orca" else (

@@ -43,6 +43,10 @@ def test_committed_tables_are_what_a_fresh_clone_builds(built, name):
 def _comparable(path, out):
     nb = json.loads(path.read_text().replace(str(out), "paper_figures"))
     nb["cells"] = [c for c in nb["cells"] if c["id"] != "injected-parameters"]
+    for cell in nb["cells"]:  # counts shift by one where papermill injected a cell
+        cell.pop("execution_count", None)
+        for output in cell.get("outputs", []):
+            output.pop("execution_count", None)
     for key in ("parameters", "output_path"):
         nb["metadata"].get("papermill", {}).pop(key, None)
     return nb
