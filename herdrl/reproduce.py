@@ -223,8 +223,9 @@ def cache_environment(explore: bool, scratch: bool) -> dict[str, str]:
 @contextlib.contextmanager
 def fresh_clone():
     """The results cache and the tables as a fresh clone sees them: no authors' checkpoints
-    (HERDRL_AUTHORS_DIR: an empty folder) and only the git-tracked files of data/runs/
-    (HERDRL_RUNS_DIR: a temporary copy), for the duration of the block."""
+    (HERDRL_AUTHORS_DIR: an empty folder), no ../shared (HERDRL_SHARED: a missing folder) and
+    only the git-tracked files of data/runs/ (HERDRL_RUNS_DIR: a temporary copy), for the
+    duration of the block."""
     try:
         listed = subprocess.run(["git", "ls-files", "-z", "data/runs"], cwd=ROOT, check=True,
                                 capture_output=True).stdout.decode().split("\0")
@@ -240,7 +241,8 @@ def fresh_clone():
             target.parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(ROOT / name, target)
         with _environ({"HERDRL_AUTHORS_DIR": str(tmp / "authors"),
-                       "HERDRL_RUNS_DIR": str(runs)}):
+                       "HERDRL_RUNS_DIR": str(runs),
+                       "HERDRL_SHARED": str(tmp / "no-shared")}):  # nor the release's files
             yield
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
