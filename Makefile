@@ -63,14 +63,14 @@ bench-train: setup
 # ST2's Table II cells included (ST2 acts ~100x slower than the other models: ~10 min each).
 TABLE_PARAMS ?= --as-fresh-clone --param compute_st2=false
 tables: setup
-	$(PY) -m herdrl.reproduce table1 table2 ablation claims $(TABLE_PARAMS)
+	$(PY) -m herdrl.repro.reproduce table1 table2 ablation claims $(TABLE_PARAMS)
 
 # Figure 5 (trajectories) and the learning curves, PNG + PDF under paper_figures/.
 # Built as a fresh clone builds them, like the tables (FIGURE_PARAMS= redraws with the imported
 # authors' checkpoints and refreshes the rollout cache from them).
 FIGURE_PARAMS ?= --as-fresh-clone
 figures: setup
-	$(PY) -m herdrl.reproduce trajectories training_curves $(FIGURE_PARAMS)
+	$(PY) -m herdrl.repro.reproduce trajectories training_curves $(FIGURE_PARAMS)
 
 all: tables figures
 

@@ -11,8 +11,8 @@ from __future__ import annotations
 import argparse
 import time
 
-from herdrl.evaluate import run_episodes
-from herdrl.orca_robot import OrcaRobotPolicy
+from herdrl.policies.orca_robot import OrcaRobotPolicy
+from herdrl.sim.rollout import run_episodes
 
 
 def main() -> None:
@@ -23,7 +23,7 @@ def main() -> None:
     args = parser.parse_args()
     from dataclasses import replace
 
-    from herdrl.config import EnvConfig
+    from herdrl.sim.config import EnvConfig
 
     cfg = replace(EnvConfig(), humans_after_goal=args.humans_after_goal)
     runs, seconds = {}, {}

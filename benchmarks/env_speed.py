@@ -13,9 +13,9 @@ import time
 
 import numpy as np
 
-from herdrl.env import VecCrowdEnv
-from herdrl.orca_robot import OrcaRobotPolicy
-from herdrl.reward import Status
+from herdrl.policies.orca_robot import OrcaRobotPolicy
+from herdrl.sim.env import VecCrowdEnv
+from herdrl.sim.reward import Status
 
 
 def steps_per_second(scenario: str, num_envs: int, seconds: float, lookahead: bool = True):

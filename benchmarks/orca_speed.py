@@ -24,7 +24,7 @@ try:
 except ImportError:  # running from a checkout without installing the package
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from herdrl.orca import OrcaParams, _orca_batch, compute_velocities  # noqa: E402
+from herdrl.sim.orca import OrcaParams, _orca_batch, compute_velocities  # noqa: E402
 
 N_AGENTS = 8
 HUMANS = range(1, 6)

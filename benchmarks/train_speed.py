@@ -3,7 +3,7 @@
     python benchmarks/train_speed.py [--episodes 500] [--methods her-drl lm-sarl st2]
                                      [--scenario 5H2O] [--num-envs 16]
 
-For each method: runs `--episodes` training episodes of `herdrl.train.Trainer` (50 updates of
+For each method: runs `--episodes` training episodes of `herdrl.learn.train.Trainer` (50 updates of
 100 per episode, epsilon-greedy acting over envs x 81 actions, replay, target copies; one
 validation at episode 0 and one at the end) and splits the wall time into acting (environment,
 lookahead, rotation, batched forward), updates (forward + backward + Adam), validation (what it
@@ -34,9 +34,9 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 import numpy as np
 import torch
 
-from herdrl.authors import AUTHORS_MODELS
-from herdrl.config import Scenario
-from herdrl.train import TrainConfig, Trainer, validation_summary
+from herdrl.learn.train import TrainConfig, Trainer, validation_summary
+from herdrl.policies.authors import AUTHORS_MODELS
+from herdrl.sim.config import Scenario
 
 SHARED = Path(__file__).resolve().parent.parent.parent / "shared" / "authors_release"
 # Spec §9: the authors' 10,000-episode single-robot runs (incl. 21 validations) on their CPU

@@ -3,7 +3,7 @@
     python benchmarks/update_speed.py [--steps 3000] [--rounds 3]
                                       [--methods her-drl hor-drl lm-sarl]
 
-The implementations of herdrl.updates run side by side in this process, on the same replay
+The implementations of herdrl.learn.updates run side by side in this process, on the same replay
 contents (a 100,000-state buffer; minibatches drawn at random as in training), one torch
 thread, denormals flushed (as the trainer sets), in interleaved rounds (the best round counts,
 so a noisy moment on the machine hits all of them alike). Prints ms per step and the speed-up
@@ -22,10 +22,10 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 import numpy as np
 import torch
 
+from herdrl.learn.updates import AutogradUpdate, FusedUpdate, KernelUpdate
 from herdrl.models import build_model, input_dim
 from herdrl.models.graph_conv import RelationalValueNet
 from herdrl.models.relational_fused import fused_available
-from herdrl.updates import AutogradUpdate, FusedUpdate, KernelUpdate
 
 
 def time_steps(update, states, targets, steps: int, rng) -> float:

@@ -24,7 +24,7 @@ seed 1, ...); groups run in file order:
     # checkpoint_every
 
 Run folders: `<runs_dir>/<scenario>/<method>/seed<k>/` for the paper profile (the trainer's
-default, where herdrl.registry finds "ours"), `<runs_dir>/<scenario>/<method>/authors-profile/
+default, where herdrl.policies.registry finds "ours"), `<runs_dir>/<scenario>/<method>/authors-profile/
 seed<k>/` for the authors' profile (out of the registry's and the learning curves' sight: the
 tables read every `data/runs/<scenario>/<method>/seed*/best.pt` as a paper-profile run). Runs
 whose settings differ from the trainer's defaults must name a runs_dir of their own.
@@ -33,7 +33,7 @@ Each pending run is one submitit job (`RunJob`): it takes the run folder's lock,
 job's process through the command line `python -m herdrl train ... --out FOLDER --resume` (a
 killed run continues from its last.pt, a finished one is not trained again), then evaluates
 best.pt into the results cache
-(herdrl.results_cache.lookup: the trained scenario, and Table II's for multi-robot runs, under
+(herdrl.evaluation.results_cache.lookup: the trained scenario, and Table II's for multi-robot runs, under
 each humans-after-goal setting). submitit's local executor runs at most --workers jobs at a
 time here; on SLURM the jobs form one array with `%workers` parallelism, and a job that hits
 its time limit or is preempted is requeued (submitit's checkpointing) and resumes from last.pt.
@@ -52,9 +52,9 @@ from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from herdrl import registry
-from herdrl.atomic import FolderBusy, folder_locked, lock_folder
-from herdrl.config import HUMANS_AFTER_GOAL_CHOICES, Scenario
+from herdrl.policies import registry
+from herdrl.sim.config import HUMANS_AFTER_GOAL_CHOICES, Scenario
+from herdrl.util.atomic import FolderBusy, folder_locked, lock_folder
 
 ROOT = registry.ROOT
 PROFILES = ("paper", "authors")
@@ -89,7 +89,7 @@ class Run:
     folder: Path
     settings: tuple[tuple[str, object], ...] = ()  # run-defining train settings off the default
     options: tuple[tuple[str, object], ...] = ()  # process options
-    registered: bool = False  # the folder is herdrl.registry's "ours" of (method, seed)
+    registered: bool = False  # the folder is herdrl.policies.registry's "ours" of (method, seed)
 
     @property
     def variant(self) -> str:
@@ -116,7 +116,7 @@ class Run:
 
 @dataclass(frozen=True)
 class Evaluation:
-    """What a finished run is evaluated on (herdrl.results_cache.lookup, test phase)."""
+    """What a finished run is evaluated on (herdrl.evaluation.results_cache.lookup, test phase)."""
 
     enabled: bool = True
     cases: int = 1000
@@ -391,7 +391,7 @@ def _checkpoint(run: Run):
 
 def missing_evaluations(run: Run, evaluation: Evaluation) -> list[tuple[str, str, int]]:
     """The evaluations of a finished run not in the results cache yet."""
-    from herdrl import results_cache as rc
+    from herdrl.evaluation import results_cache as rc
 
     missing = []
     for scenario, setting, cases in evaluation.targets(run):
@@ -408,7 +408,7 @@ def missing_evaluations(run: Run, evaluation: Evaluation) -> list[tuple[str, str
 def evaluate_run(run: Run, evaluation: Evaluation, log=print) -> int:
     """Evaluate a finished run's best.pt into the results cache; returns how many evaluations
     were computed now (the others were cached)."""
-    from herdrl import results_cache as rc
+    from herdrl.evaluation import results_cache as rc
 
     computed = 0
     for scenario, setting, cases in evaluation.targets(run):
@@ -628,7 +628,7 @@ def _read_submitted(folder: Path) -> dict[str, str]:
 
 
 def _record_submitted(folder: Path, jobs: dict[Run, object]) -> None:
-    from herdrl.atomic import atomic_write_text
+    from herdrl.util.atomic import atomic_write_text
 
     known = _read_submitted(folder)
     known.update({str(run.folder): str(job.job_id) for run, job in jobs.items()})
@@ -829,7 +829,7 @@ def _running(job) -> bool:
 
 def campaign_cli(args) -> int:
     """`python -m herdrl campaign PLAN ...` (see herdrl/cli.py for the flags)."""
-    from herdrl.results_cache import LegacyCache
+    from herdrl.evaluation.results_cache import LegacyCache
 
     try:
         return _campaign_cli(args)

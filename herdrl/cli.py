@@ -4,7 +4,7 @@ Bad input (scenario strings, numbers, case ranges, impossible placements, output
 cannot be written, unreadable checkpoints, --resume options that contradict the saved run) ends
 with one line `herdrl: error: ...` on stderr and exit status 2, before any work and with no file
 written. Ctrl-C ends with one line `herdrl: interrupted` and exit status 130; every file a
-command writes is written atomically (herdrl.atomic), so an interrupted command leaves the
+command writes is written atomically (herdrl.util.atomic), so an interrupted command leaves the
 previous file or none, never part of one.
 """
 from __future__ import annotations
@@ -18,8 +18,8 @@ import tempfile
 from dataclasses import replace
 from pathlib import Path
 
-from herdrl.config import HUMANS_AFTER_GOAL_CHOICES, EnvConfig, Scenario
-from herdrl.scenarios import _CAPACITY, PHASES, case_seed, generate_case
+from herdrl.sim.config import HUMANS_AFTER_GOAL_CHOICES, EnvConfig, Scenario
+from herdrl.sim.scenarios import _CAPACITY, PHASES, case_seed, generate_case
 
 PROFILES = ("authors", "paper")
 
@@ -158,7 +158,7 @@ def build_parser() -> argparse.ArgumentParser:
                          "results); 0: in the training process")
     tr.add_argument("--backward", choices=("auto", "fused", "kernel", "autograd"),
                     default=None,
-                    help="learning step (herdrl/updates.py): for HeR/HoR-DRL 'fused' (one "
+                    help="learning step (herdrl/learn/updates.py): for HeR/HoR-DRL 'fused' (one "
                          "compiled call; what 'auto', the default, picks where torch exports "
                          "BLAS sgemm_) or 'kernel' (the same maths as torch ops, bitwise "
                          "equal); or torch autograd")
@@ -223,7 +223,7 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--checkpoint", action="append", default=[],
                      help="a herdrl checkpoint; repeat to compare several on the same case")
     rec.add_argument("--policy", action="append", default=[],
-                     help="a method name resolved through herdrl.registry (ours, else the "
+                     help="a method name resolved through herdrl.policies.registry (ours, else the "
                           "authors' release), or 'orca'; repeatable")
     rec.add_argument("--scenario", type=_scenario, default=None,
                      help="e.g. 5H2O (default: the first checkpoint's)")
@@ -338,13 +338,13 @@ def cmd_cases(args) -> int:
 def _make_policy(args, cfg):
     """The policy to evaluate and the facts about it that go into the result file."""
     if args.policy == "orca":
-        from herdrl.orca_robot import OrcaRobotPolicy
+        from herdrl.policies.orca_robot import OrcaRobotPolicy
 
         return (OrcaRobotPolicy(cfg, safety_space=args.safety_space, backend=args.backend),
                 {"safety_space": args.safety_space})
     import torch
 
-    from herdrl.agent import policy_from_checkpoint
+    from herdrl.policies.value_policy import policy_from_checkpoint
 
     torch.set_num_threads(1)  # fastest on the 2-core project machines
     torch.manual_seed(args.torch_seed)
@@ -368,7 +368,7 @@ def _make_policy(args, cfg):
 
 
 def cmd_import_authors(args) -> int:
-    from herdrl.authors import import_authors
+    from herdrl.policies.authors import import_authors
 
     _check_out(args.out, folder=True)
     for path in import_authors(args.src, args.out):
@@ -377,7 +377,9 @@ def cmd_import_authors(args) -> int:
 
 
 def cmd_evaluate(args) -> int:
-    from herdrl.evaluate import format_summary, run_episodes, summarize, write_results
+    from herdrl.evaluation.evaluate import format_summary, write_results
+    from herdrl.sim.metrics import summarize
+    from herdrl.sim.rollout import run_episodes
 
     _check_range(args.phase, args.first, args.cases)
     if args.policy == "orca" and args.scenario is None:
@@ -407,7 +409,7 @@ def cmd_evaluate(args) -> int:
 
 
 def cmd_train(args) -> int:
-    from herdrl.train import train_cli
+    from herdrl.learn.train import train_cli
 
     if args.out is not None:
         _check_out(args.out, folder=True)
@@ -423,7 +425,7 @@ def cmd_campaign(args) -> int:
 
 
 def cmd_record(args) -> int:
-    from herdrl.record import record_cli
+    from herdrl.repro.replays import record_cli
 
     _check_range(args.phase, args.case, 1, "--case", "--case")
     _check_out(args.out)
@@ -433,7 +435,7 @@ def cmd_record(args) -> int:
 def main(argv=None) -> int:
     try:
         args = build_parser().parse_args(argv)
-        from herdrl.evaluate import git_revision
+        from herdrl.util.provenance import git_revision
 
         git_revision()  # snapshot the code version before any long run
         handler = {"cases": cmd_cases, "evaluate": cmd_evaluate,

@@ -21,11 +21,13 @@ from pathlib import Path
 
 import torch
 
-from herdrl.agent import FrameStackValuePolicy, ValuePolicy
-from herdrl.authors import AUTHORS_MODELS, load_authors_model
-from herdrl.config import EnvConfig
-from herdrl.evaluate import git_revision, package_versions, run_episodes, write_results
-from herdrl.observation import ObservationSpec
+from herdrl.evaluation.evaluate import write_results
+from herdrl.policies.authors import AUTHORS_MODELS, load_authors_model
+from herdrl.policies.observation import ObservationSpec
+from herdrl.policies.value_policy import FrameStackValuePolicy, ValuePolicy
+from herdrl.sim.config import EnvConfig
+from herdrl.sim.rollout import run_episodes
+from herdrl.util.provenance import git_revision, package_versions
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -17,10 +17,10 @@ import argparse
 import time
 from pathlib import Path
 
-from herdrl import registry
-from herdrl import results_cache as rc
-from herdrl.authors import AUTHORS_MODELS
-from herdrl.paper_values import TABLE_I_SCENARIOS, TABLE_II_SCENARIOS
+from herdrl.evaluation import results_cache as rc
+from herdrl.policies import registry
+from herdrl.policies.authors import AUTHORS_MODELS
+from herdrl.repro.paper_values import TABLE_I_SCENARIOS, TABLE_II_SCENARIOS
 
 ROOT = Path(__file__).resolve().parents[1]
 ADOPT_DIR = ROOT / "data" / "results" / "authors_release"

@@ -4,13 +4,13 @@
 
 The cache used to be keyed by the sha256 of the checkpoint *file*, which changed whenever a
 checkpoint was re-imported (its meta held the absolute path it was imported from). It is now
-keyed by `herdrl.checkpoints.content_hash` (weights + meta less `source`; index.json records
+keyed by `herdrl.policies.checkpoints.content_hash` (weights + meta less `source`; index.json records
 `hash_scheme`). For every checkpoint of the index this reads the file at its recorded path
 (relative to --root; the authors' checkpoints are not committed: import them first with
 `python -m herdrl import-authors ../shared/authors_release`), checks that its file hash is the
 indexed one and computes its content hash; then it renames every entry `<old>_*.csv/.json` to
 `<new>_*`, rewrites the hash inside the entry JSONs and index.json, replaces the absolute
-paths in them with project-relative ones (herdrl.paths.scrub: `checkpoint_source`, the index's
+paths in them with project-relative ones (herdrl.util.paths.scrub: `checkpoint_source`, the index's
 `meta.source`) and marks the index. Nothing is changed unless every entry can be mapped.
 Idempotent: a marked index is only scrubbed. The checkpoint files are left as they are;
 `python scripts/scrub_paths.py` then rewrites their meta's source (their content hash, the
@@ -25,9 +25,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from herdrl import results_cache as rc
-from herdrl.checkpoints import HASH_SCHEME
-from herdrl.paths import scrub
+from herdrl.evaluation import results_cache as rc
+from herdrl.policies.checkpoints import HASH_SCHEME
+from herdrl.util.paths import scrub
 
 
 class MigrationError(RuntimeError):
@@ -73,7 +73,7 @@ def _rewrite(text: str, mapping: dict[str, str]) -> str:
 
 def migrate(cache, root=ROOT, dry_run: bool = False, log=print) -> dict[str, str]:
     """Migrate `cache` (see the module doc) under its folder lock; returns {old: new}."""
-    from herdrl.atomic import folder_lock
+    from herdrl.util.atomic import folder_lock
 
     with folder_lock(cache):
         return _migrate(Path(cache), Path(root), dry_run, log)

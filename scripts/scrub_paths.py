@@ -3,7 +3,7 @@
     python scripts/scrub_paths.py [--root .] [--dry-run] [FILE ...]
 
 Text files (.json, .csv, .ipynb, .html; any other named file is read as text too): every
-absolute path inside them is rewritten by herdrl.paths.scrub (inside the project: relative to
+absolute path inside them is rewritten by herdrl.util.paths.scrub (inside the project: relative to
 it; through a known folder such as authors_release/ or data/runs/: from there on), the rest of
 the file byte for byte as it was.
 Checkpoints (.pt): the meta's `source` is rewritten the same way and the file saved again
@@ -23,7 +23,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from herdrl.paths import absolute_paths, scrub
+from herdrl.util.paths import absolute_paths, scrub
 
 TEXT_SUFFIXES = (".json", ".csv", ".ipynb", ".html")  # the default set (not README.md & co)
 
@@ -53,8 +53,8 @@ def scrub_text_file(path: Path, root: Path, dry_run: bool) -> tuple[bool, list[s
 def scrub_checkpoint(path: Path, root: Path, dry_run: bool) -> tuple[bool, list[str]]:
     import torch
 
-    from herdrl.atomic import atomic_write
-    from herdrl.checkpoints import content_hash, read_checkpoint
+    from herdrl.policies.checkpoints import content_hash, read_checkpoint
+    from herdrl.util.atomic import atomic_write
 
     payload = read_checkpoint(path)
     meta = payload["meta"]
@@ -81,7 +81,7 @@ def main(argv=None) -> int:
     files = [f if f.is_absolute() else Path.cwd() / f for f in args.files] \
         or default_files(root)
     if any(f.suffix == ".pt" for f in files):
-        from herdrl import results_cache as rc
+        from herdrl.evaluation import results_cache as rc
 
         cache = root / "data" / "results" / "cache"
         if rc.legacy(cache):

@@ -19,11 +19,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from herdrl.agent import FrameStackValuePolicy
-from herdrl.authors import load_authors_model
-from herdrl.config import EnvConfig
-from herdrl.evaluate import git_revision, run_episodes
-from herdrl.observation import ObservationSpec
+from herdrl.policies.authors import load_authors_model
+from herdrl.policies.observation import ObservationSpec
+from herdrl.policies.value_policy import FrameStackValuePolicy
+from herdrl.sim.config import EnvConfig
+from herdrl.sim.rollout import run_episodes
+from herdrl.util.provenance import git_revision
 
 ROOT = Path(__file__).resolve().parents[1]
 # the authors' second samples of the same cases (spec §10, "Determinism")

@@ -9,8 +9,8 @@ import math
 
 import numpy as np
 
-from herdrl.reward import Status
-from herdrl.scenarios import generate_case
+from herdrl.sim.reward import Status
+from herdrl.sim.scenarios import generate_case
 
 
 def point_to_segment_dist(x1, y1, x2, y2, x3, y3):
@@ -143,7 +143,7 @@ class ReferenceCrowdSim:
 
 
 # ---------------------------------------------------------------------------------------------
-# herdrl.reward.evaluate_step as it was written in numpy (vectorised over environments x
+# herdrl.sim.reward.evaluate_step as it was written in numpy (vectorised over environments x
 # candidates) before it was compiled: the compiled version must give the same bits.
 def segment_clearance_numpy(rel_pos: np.ndarray, rel_vel: np.ndarray, radius_sum: np.ndarray,
                       dt: float) -> np.ndarray:

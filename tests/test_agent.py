@@ -4,9 +4,9 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from herdrl.agent import FrameStackValuePolicy, ValuePolicy  # noqa: E402
-from herdrl.env import VecCrowdEnv  # noqa: E402
-from herdrl.observation import ObservationSpec, current_rows, lookahead_rows  # noqa: E402
+from herdrl.policies.observation import ObservationSpec, current_rows, lookahead_rows  # noqa: E402
+from herdrl.policies.value_policy import FrameStackValuePolicy, ValuePolicy  # noqa: E402
+from herdrl.sim.env import VecCrowdEnv  # noqa: E402
 
 
 class Recorder(torch.nn.Module):

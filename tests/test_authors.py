@@ -6,9 +6,13 @@ from pathlib import Path
 import pytest
 import torch
 
-from herdrl.authors import AUTHORS_MODELS, import_authors, load_authors_model
-from herdrl.checkpoints import load_checkpoint, read_checkpoint, save_checkpoint
 from herdrl.models import build_model, input_dim, num_parameters
+from herdrl.policies.authors import AUTHORS_MODELS, import_authors, load_authors_model
+from herdrl.policies.checkpoints import (
+    load_checkpoint,
+    read_checkpoint,
+    save_checkpoint,
+)
 
 SPEC_PARAMS = {  # spec Appendix A "total params"
     ("single", "GAT_DRL"): 43_821, ("single", "HeR_DRL"): 47_851, ("single", "HoR_DRL"): 39_531,
@@ -67,7 +71,7 @@ def _pyg_her_value(sd, states, variant, humans=5, others=2):
     from torch_geometric.data import Batch, HeteroData
     from torch_geometric.nn import GraphConv, to_hetero
 
-    from herdrl import graphs
+    from herdrl.models import graphs
     from herdrl.models.common import mlp
 
     class GNN(torch.nn.Module):

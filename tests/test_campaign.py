@@ -13,10 +13,11 @@ from pathlib import Path
 
 import pytest
 
-from herdrl import campaign, registry
-from herdrl.atomic import folder_lock
+from herdrl import campaign
 from herdrl.campaign import PlanError, Run, parse_plan, read_plan, run_status
 from herdrl.cli import build_parser, main
+from herdrl.policies import registry
+from herdrl.util.atomic import folder_lock
 
 ROOT = Path(__file__).resolve().parents[1]
 PLAN = ROOT / "campaign" / "plan.toml"

@@ -230,7 +230,7 @@ def test_ctrl_c_is_one_line_exit_130_and_no_partial_file(tmp_path):
 
 
 def test_atomic_writers_leave_the_old_file_or_the_new_one(tmp_path):
-    from herdrl.atomic import atomic_path, atomic_write, atomic_write_text
+    from herdrl.util.atomic import atomic_path, atomic_write, atomic_write_text
 
     target = tmp_path / "f.csv"
     atomic_write_text(target, "old\n")

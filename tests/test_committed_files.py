@@ -1,6 +1,6 @@
 """No machine paths or per-run dates in committed files: every git-tracked JSON, CSV, notebook
 and HTML file and every tracked checkpoint's meta names files relative to the project
-(herdrl.paths), the executed notebooks carry no timestamps, durations or run-specific kernel,
+(herdrl.util.paths), the executed notebooks carry no timestamps, durations or run-specific kernel,
 and the results cache is keyed by content hash. (Files written before these rules are fixed by
 scripts/migrate_cache_keys.py, scripts/scrub_paths.py and regenerating paper_figures/.)"""
 from __future__ import annotations
@@ -12,10 +12,10 @@ from itertools import pairwise
 
 import pytest
 
-from herdrl import results_cache as rc
-from herdrl.checkpoints import read_checkpoint
-from herdrl.paths import absolute_paths
-from herdrl.registry import ROOT
+from herdrl.evaluation import results_cache as rc
+from herdrl.policies.checkpoints import read_checkpoint
+from herdrl.policies.registry import ROOT
+from herdrl.util.paths import absolute_paths
 
 TEXT = (".json", ".csv", ".ipynb", ".html")
 TIMESTAMP = re.compile(r"\d{4}-\d{2}-\d{2}[T ]\d{2}:\d{2}:\d{2}")

@@ -14,11 +14,11 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from herdrl.agent import ValuePolicy  # noqa: E402
-from herdrl.config import EnvConfig  # noqa: E402
-from herdrl.env import VecCrowdEnv  # noqa: E402
-from herdrl.evaluate import run_episodes  # noqa: E402
-from herdrl.observation import ObservationSpec  # noqa: E402
+from herdrl.policies.observation import ObservationSpec  # noqa: E402
+from herdrl.policies.value_policy import ValuePolicy  # noqa: E402
+from herdrl.sim.config import EnvConfig  # noqa: E402
+from herdrl.sim.env import VecCrowdEnv  # noqa: E402
+from herdrl.sim.rollout import run_episodes  # noqa: E402
 
 REF = json.loads((Path(__file__).parent / "data" / "authors_reference.json").read_text())
 STOP = replace(EnvConfig(), humans_after_goal="stop")
@@ -26,7 +26,7 @@ NONSTOP = replace(EnvConfig(), humans_after_goal="new-goal")
 
 
 def authors_policy(shared_dir, key):
-    authors = pytest.importorskip("herdrl.authors")
+    authors = pytest.importorskip("herdrl.policies.authors")
     variant, folder = key.split("/")
     method = authors.AUTHORS_MODELS[(variant, folder)]
     path = shared_dir / "authors_release" / variant / folder / "best_val.pth"

@@ -5,10 +5,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from herdrl.config import EnvConfig
-from herdrl.env import VecCrowdEnv
-from herdrl.reward import Status, segment_clearance
-from herdrl.scenarios import case_seed
+from herdrl.sim.config import EnvConfig
+from herdrl.sim.env import VecCrowdEnv
+from herdrl.sim.reward import Status, segment_clearance
+from herdrl.sim.scenarios import case_seed
 
 pyrvo = pytest.importorskip("pyrvo", reason="pyrvo (real RVO2) is the reference for these tests")
 from tests.reference_env import ReferenceCrowdSim  # noqa: E402
@@ -170,8 +170,8 @@ def test_bad_actions_raise():
 
 
 def test_numba_and_rvo2_backends_give_the_same_episodes():
-    from herdrl.evaluate import run_episodes
-    from herdrl.orca_robot import OrcaRobotPolicy
+    from herdrl.policies.orca_robot import OrcaRobotPolicy
+    from herdrl.sim.rollout import run_episodes
 
     runs = {b: run_episodes(OrcaRobotPolicy(backend=b), "5H2O", range(60), orca_backend=b,
                             num_envs=20, progress=False) for b in ("numba", "rvo2")}
@@ -183,7 +183,7 @@ def test_numba_and_rvo2_backends_give_the_same_episodes():
 
 
 def test_paper_action_set_is_holonomic_and_lookahead_matches_step():
-    from herdrl.actions import paper_action_set
+    from herdrl.sim.actions import paper_action_set
 
     acts = paper_action_set()
     assert len(acts) == 80 and acts.holonomic

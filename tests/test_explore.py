@@ -1,4 +1,4 @@
-"""herdrl.explore on hand-made records and a hand-made cache: the disagreement table, the
+"""herdrl.repro.explore on hand-made records and a hand-made cache: the disagreement table, the
 failure list, the replay commands, the distributions, and loading without computing (with the
 messages that name what is cached)."""
 from __future__ import annotations
@@ -10,8 +10,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from herdrl import explore as ex
-from herdrl.metrics import EpisodeRecord
+from herdrl.repro import explore as ex
+from herdrl.sim.metrics import EpisodeRecord
 
 SHA = "0123456789abcdef"
 
@@ -244,8 +244,8 @@ def test_make_replay_would_load_ours(cache, monkeypatch):
     evaluation is replayed through its checkpoint file instead."""
     import torch
 
-    from herdrl.checkpoints import save_checkpoint
     from herdrl.models import build_model
+    from herdrl.policies.checkpoints import save_checkpoint
 
     runs = cache / "runs"
     monkeypatch.setenv("HERDRL_RUNS_DIR", str(runs))

@@ -1,4 +1,4 @@
-"""The committed tables are what a fresh clone builds: `herdrl.reproduce --as-fresh-clone`
+"""The committed tables are what a fresh clone builds: `herdrl.repro.reproduce --as-fresh-clone`
 (no authors' checkpoints, only the git-tracked runs, the committed cache) with the default
 parameters, into a temporary folder, gives the committed paper_figures/ files byte for byte,
 and the executed notebooks the committed ones but for the injected parameters."""
@@ -9,7 +9,7 @@ import shutil
 
 import pytest
 
-from herdrl import reproduce
+from herdrl.repro import reproduce
 
 NOTEBOOKS = ("table1", "table2", "ablation", "claims")
 FILES = [f"{n}.{ext}" for n in ("table1", "table2", "ablation") for ext in ("md", "csv", "tex")]
@@ -36,7 +36,7 @@ def test_committed_tables_are_what_a_fresh_clone_builds(built, name):
     assert committed.is_file(), f"{name} is not committed (make tables)"
     assert (built / name).read_bytes() == committed.read_bytes(), (
         f"paper_figures/{name} differs from a fresh clone's build: regenerate with "
-        "python -m herdrl.reproduce table1 table2 ablation claims --as-fresh-clone "
+        "python -m herdrl.repro.reproduce table1 table2 ablation claims --as-fresh-clone "
         "--param compute_st2=false")
 
 

@@ -1,4 +1,4 @@
-"""herdrl.learning_curves: the authors' data.txt, its committed numbers, our train logs, the
+"""herdrl.repro.learning_curves: the authors' data.txt, its committed numbers, our train logs, the
 figure (the same from the release files and from the cached numbers)."""
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from herdrl.learning_curves import (
+from herdrl.repro.learning_curves import (
     QUANTITIES,
     authors_curves,
     curves_cache_dir,

@@ -2,9 +2,14 @@
 import numpy as np
 import pytest
 
-from herdrl.config import EnvConfig
-from herdrl.metrics import EpisodeRecord, EpisodeRecorder, discounted_returns, summarize
-from herdrl.reward import Status
+from herdrl.sim.config import EnvConfig
+from herdrl.sim.metrics import (
+    EpisodeRecord,
+    EpisodeRecorder,
+    discounted_returns,
+    summarize,
+)
+from herdrl.sim.reward import Status
 
 
 def record(status, steps, disc=0, danger=0.0, **kw):

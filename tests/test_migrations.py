@@ -12,12 +12,17 @@ from pathlib import Path
 import pytest
 import torch
 
-from herdrl import results_cache as rc
-from herdrl.checkpoints import HASH_SCHEME, content_hash, read_checkpoint, save_checkpoint
-from herdrl.evaluate import write_results
+from herdrl.evaluation import results_cache as rc
+from herdrl.evaluation.evaluate import write_results
 from herdrl.models import build_model
-from herdrl.paths import absolute_paths, portable_path, scrub
-from herdrl.registry import ROOT
+from herdrl.policies.checkpoints import (
+    HASH_SCHEME,
+    content_hash,
+    read_checkpoint,
+    save_checkpoint,
+)
+from herdrl.policies.registry import ROOT
+from herdrl.util.paths import absolute_paths, portable_path, scrub
 
 ABS_SOURCE = "/machine/x/authors_release/single/SARL/best_val.pth"
 ABS_RUN = "herdrl train (/tmp/elsewhere/data/runs/5H/her-drl/seed0)"
@@ -195,7 +200,7 @@ def test_new_writes_are_relative(project):
 
 
 def test_import_authors_records_a_relative_source(tmp_path):
-    from herdrl import authors
+    from herdrl.policies import authors
 
     release = tmp_path / "somewhere" / "authors_release"
     (release / "single" / "SARL").mkdir(parents=True)

@@ -7,8 +7,14 @@ import numpy as np
 import pytest
 import torch
 
-from herdrl import graphs
-from herdrl.models import METHODS, MULTI_ONLY, build_model, input_dim, num_parameters
+from herdrl.models import (
+    METHODS,
+    MULTI_ONLY,
+    build_model,
+    graphs,
+    input_dim,
+    num_parameters,
+)
 from herdrl.models.her_drl import HeRDRL
 from herdrl.models.hor_drl import HoRDRL
 

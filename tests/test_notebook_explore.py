@@ -1,4 +1,4 @@
-"""Smoke test: notebooks/explore.ipynb through herdrl.reproduce, as on a fresh clone (no
+"""Smoke test: notebooks/explore.ipynb through herdrl.repro.reproduce, as on a fresh clone (no
 checkpoint files: the registry points at empty folders; only the committed cache), with its
 default methods, scenario and setting on the first 200 cached cases, into a temporary out_dir:
 its tables match the cached records, every listed case carries its replay command, and a
@@ -11,9 +11,9 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from herdrl import explore as ex
-from herdrl import reproduce
-from herdrl import results_cache as rc
+from herdrl.evaluation import results_cache as rc
+from herdrl.repro import explore as ex
+from herdrl.repro import reproduce
 
 pytest.importorskip("papermill")
 pytest.importorskip("ipykernel")

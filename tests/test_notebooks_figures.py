@@ -25,9 +25,9 @@ ROOT = Path(__file__).resolve().parents[1]
 KERNEL = "herdrl-tests"
 
 
-try:  # the project's runner (python -m herdrl.reproduce), when this checkout has it
-    from herdrl.reproduce import interpreter_kernel
-    from herdrl.reproduce import run_notebook as reproduce_run
+try:  # the project's runner (python -m herdrl.repro.reproduce), when this checkout has it
+    from herdrl.repro.reproduce import interpreter_kernel
+    from herdrl.repro.reproduce import run_notebook as reproduce_run
 except ImportError:
     interpreter_kernel = reproduce_run = None
 

@@ -1,7 +1,7 @@
-"""Smoke test: notebooks table1, table2 and ablation through herdrl.reproduce, as on a fresh
+"""Smoke test: notebooks table1, table2 and ablation through herdrl.repro.reproduce, as on a fresh
 clone: no checkpoint files (the registry points at empty folders), no ../shared, only the
 committed cached results (served as their first 20 cases), nothing computed. A second run
-into another folder writes the same bytes; herdrl.reproduce's parameter checks and where an
+into another folder writes the same bytes; herdrl.repro.reproduce's parameter checks and where an
 exploratory run writes."""
 from __future__ import annotations
 
@@ -12,10 +12,10 @@ from pathlib import Path
 
 import pytest
 
-from herdrl import claims as cl
-from herdrl import paper_values as pv
-from herdrl import reproduce
-from herdrl import results_cache as rc
+from herdrl.evaluation import results_cache as rc
+from herdrl.repro import claims as cl
+from herdrl.repro import paper_values as pv
+from herdrl.repro import reproduce
 
 
 def _smoke_run(tmp):
@@ -175,7 +175,7 @@ def test_a_rerun_writes_the_same_bytes(smoke, tmp_path_factory):
 def _fails(argv, capsys) -> str:
     assert reproduce.main(argv) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and err.startswith("herdrl.reproduce: error: "), err
+    assert err.count("\n") == 1 and err.startswith("herdrl.repro.reproduce: error: "), err
     return err
 
 

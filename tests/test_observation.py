@@ -4,8 +4,8 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from herdrl.env import VecCrowdEnv  # noqa: E402
-from herdrl.observation import ObservationSpec, current_rows, lookahead_rows  # noqa: E402
+from herdrl.policies.observation import ObservationSpec, current_rows, lookahead_rows  # noqa: E402
+from herdrl.sim.env import VecCrowdEnv  # noqa: E402
 
 
 def test_authors_multi_rows_at_t0_of_test_case_0():

@@ -1,4 +1,4 @@
-"""Tests for herdrl.orca against canonical RVO2 fixtures and the pyrvo bindings."""
+"""Tests for herdrl.sim.orca against canonical RVO2 fixtures and the pyrvo bindings."""
 from __future__ import annotations
 
 import collections
@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from herdrl.orca import OrcaParams, _neighbors_and_lines, compute_velocities
+from herdrl.sim.orca import OrcaParams, _neighbors_and_lines, compute_velocities
 
 VEL_TOL = 1e-4  # m/s per component (fixtures README, "Suggested tolerances")
 

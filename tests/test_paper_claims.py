@@ -1,14 +1,14 @@
-"""herdrl.paper_match (which setting made the paper's rows) and herdrl.claims on hand-made
+"""herdrl.repro.paper_match (which setting made the paper's rows) and herdrl.repro.claims on hand-made
 records, plus the claims against the paper's own tables."""
 from __future__ import annotations
 
 import pytest
 
-from herdrl import claims as cl
-from herdrl import paper_match as pm
-from herdrl import paper_values as pv
-from herdrl.metrics import EpisodeRecord
-from herdrl.stats import CaseArrays
+from herdrl.repro import claims as cl
+from herdrl.repro import paper_match as pm
+from herdrl.repro import paper_values as pv
+from herdrl.repro.stats import CaseArrays
+from herdrl.sim.metrics import EpisodeRecord
 
 
 def _records(n_success, n_collision, n_timeout, steps=44, heading=1.0, disc_every=0):

@@ -1,4 +1,4 @@
-"""Rerun replays (herdrl.record): the .rrd is read back with rerun's own reader
+"""Rerun replays (herdrl.repro.replays): the .rrd is read back with rerun's own reader
 (`rerun.chunk.RrdReader`) and compared with independent `run_episodes` calls. The 2D scene is
 logged as (x, -y), so that env +y points up in rerun's y-down 2D views (`flip_y` here)."""
 from __future__ import annotations
@@ -12,13 +12,13 @@ import pytest
 import torch
 from rerun.chunk import RrdReader
 
-from herdrl import registry
 from herdrl.cli import main
-from herdrl.config import EnvConfig, Scenario
-from herdrl.evaluate import run_episodes
-from herdrl.orca_robot import OrcaRobotPolicy
-from herdrl.record import record_episodes
-from herdrl.scenarios import case_seed, generate_case
+from herdrl.policies import registry
+from herdrl.policies.orca_robot import OrcaRobotPolicy
+from herdrl.repro.replays import record_episodes
+from herdrl.sim.config import EnvConfig, Scenario
+from herdrl.sim.rollout import run_episodes
+from herdrl.sim.scenarios import case_seed, generate_case
 
 AUTHORS = registry.AUTHORS_DIR
 HER_MULTI = AUTHORS / "multi" / "HeR_DRL.pt"
@@ -147,7 +147,7 @@ def test_replay_is_drawn_y_up(tmp_path):
 
 @needs_her
 def test_her_drl_and_orca_side_by_side(tmp_path):
-    from herdrl.agent import policy_from_checkpoint
+    from herdrl.policies.value_policy import policy_from_checkpoint
 
     torch.set_num_threads(1)
     cfg = replace(EnvConfig(), humans_after_goal="new-goal")

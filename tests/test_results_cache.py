@@ -1,4 +1,4 @@
-"""herdrl.results_cache: keys, compute-then-cache, subsets, the index without checkpoint files,
+"""herdrl.evaluation.results_cache: keys, compute-then-cache, subsets, the index without checkpoint files,
 rebuilt positional models, and the committed cache's internal consistency."""
 from __future__ import annotations
 
@@ -9,12 +9,12 @@ import shutil
 import pytest
 import torch
 
-from herdrl import results_cache as rc
-from herdrl import tables as tb
-from herdrl.checkpoints import save_checkpoint
+from herdrl.evaluation import results_cache as rc
 from herdrl.models import build_model
-from herdrl.paper_values import METRICS
-from herdrl.registry import CheckpointRef
+from herdrl.policies.checkpoints import save_checkpoint
+from herdrl.policies.registry import CheckpointRef
+from herdrl.repro import tables as tb
+from herdrl.repro.paper_values import METRICS
 
 
 @pytest.fixture

@@ -1,10 +1,10 @@
-"""The step rules of herdrl.reward (compiled) against their former vectorised numpy form."""
+"""The step rules of herdrl.sim.reward (compiled) against their former vectorised numpy form."""
 from __future__ import annotations
 
 import numpy as np
 
-from herdrl.config import EnvConfig
-from herdrl.reward import evaluate_step, segment_clearance
+from herdrl.sim.config import EnvConfig
+from herdrl.sim.reward import evaluate_step, segment_clearance
 from tests.reference_env import evaluate_step_numpy, segment_clearance_numpy
 
 

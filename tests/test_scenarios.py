@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from herdrl.config import EnvConfig, Scenario
-from herdrl.scenarios import case_seed, generate_case
+from herdrl.sim.config import EnvConfig, Scenario
+from herdrl.sim.scenarios import case_seed, generate_case
 
 # spec §1.2 (computed there by an independent re-derivation, case 0 checked against the
 # authors' env): human starts H0..H4 then other robots O0, O1.

@@ -1,4 +1,4 @@
-"""herdrl.tables, herdrl.stats and herdrl.paper_values on known inputs."""
+"""herdrl.repro.tables, herdrl.repro.stats and herdrl.repro.paper_values on known inputs."""
 from __future__ import annotations
 
 import csv
@@ -8,10 +8,10 @@ import re
 import numpy as np
 import pytest
 
-from herdrl import paper_values as pv
-from herdrl import stats as st
-from herdrl import tables as tb
-from herdrl.metrics import EpisodeRecord, summarize
+from herdrl.repro import paper_values as pv
+from herdrl.repro import stats as st
+from herdrl.repro import tables as tb
+from herdrl.sim.metrics import EpisodeRecord, summarize
 
 
 def _record(case, status, steps, disc=0, dsum=0.0):
@@ -260,7 +260,7 @@ def test_latex_compiles_with_pdflatex(tmp_path):
 def test_committed_latex_tables_compile(tmp_path):
     import shutil
 
-    from herdrl.registry import ROOT
+    from herdrl.policies.registry import ROOT
 
     files = [ROOT / "paper_figures" / f"{n}.tex" for n in ("table1", "table2", "ablation")]
     if not all(f.is_file() for f in files):

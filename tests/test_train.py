@@ -17,10 +17,10 @@ import torch
 from torch import nn
 
 from herdrl import cli
-from herdrl.config import EnvConfig
+from herdrl.learn.train import ReplayBuffer, TrainConfig, Trainer
 from herdrl.models import relational_fused
-from herdrl.scenarios import case_seed
-from herdrl.train import ReplayBuffer, TrainConfig, Trainer
+from herdrl.sim.config import EnvConfig
+from herdrl.sim.scenarios import case_seed
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -152,7 +152,7 @@ def test_a_run_follows_the_schedule(tmp_path):
     assert config["train"]["episodes"] == 16 and config["profile"] == "paper"
     assert "git" in config and "torch" in config["versions"]
     # best.pt is an ordinary herdrl checkpoint the evaluator can load
-    from herdrl.agent import policy_from_checkpoint
+    from herdrl.policies.value_policy import policy_from_checkpoint
 
     _, meta = policy_from_checkpoint(tmp_path / "best.pt")
     assert (meta["method"], meta["humans"], meta["other_robots"]) == ("her-drl", 3, 1)
@@ -229,9 +229,9 @@ def test_a_checkpoint_keeps_validations_still_running(tmp_path):
 
 _CHILD = """
 import json, sys
-from herdrl.config import EnvConfig
+from herdrl.sim.config import EnvConfig
 from herdrl.models import relational_fused
-from herdrl.train import TrainConfig, Trainer
+from herdrl.learn.train import TrainConfig, Trainer
 kw = json.loads(sys.argv[1]); kw["env"] = EnvConfig()
 Trainer(TrainConfig(**kw), sys.argv[2], progress=False).run()
 """

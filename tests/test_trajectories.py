@@ -1,4 +1,4 @@
-"""herdrl.trajectories: a rollout is run_episodes' episode; the Figure 5 plot draws every agent;
+"""herdrl.repro.trajectories: a rollout is run_episodes' episode; the Figure 5 plot draws every agent;
 the rollout cache gives back the very trajectory, so a fresh clone (no checkpoints: the registry
 pointed at empty folders) draws Figure 5 exactly as a run with the checkpoints does."""
 from __future__ import annotations
@@ -10,17 +10,17 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 
-from herdrl import trajectories as tr
-from herdrl.config import EnvConfig, Scenario
-from herdrl.evaluate import run_episodes
-from herdrl.orca_robot import OrcaRobotPolicy
-from herdrl.trajectories import (
+from herdrl.policies.orca_robot import OrcaRobotPolicy
+from herdrl.repro import trajectories as tr
+from herdrl.repro.trajectories import (
     Trajectory,
     load_policy,
     plot_trajectory,
     plot_unavailable,
     rollout_trajectory,
 )
+from herdrl.sim.config import EnvConfig, Scenario
+from herdrl.sim.rollout import run_episodes
 
 plt.switch_backend("Agg")
 
@@ -102,7 +102,7 @@ def test_plot_unavailable_says_why():
 
 
 def test_load_policy_missing_checkpoint_names_command(monkeypatch, tmp_path):
-    from herdrl import registry
+    from herdrl.policies import registry
 
     monkeypatch.setattr(registry, "RUNS_DIR", tmp_path / "runs")
     monkeypatch.setattr(registry, "AUTHORS_DIR", tmp_path / "authors")

@@ -1,4 +1,4 @@
-"""The hand-written HeR/HoR-DRL backward (herdrl.models.relational_kernel, herdrl.updates)
+"""The hand-written HeR/HoR-DRL backward (herdrl.models.relational_kernel, herdrl.learn.updates)
 against torch autograd on the layer-by-layer reference form of the same network, and the fused
 compiled step (herdrl.models.relational_fused) against the torch kernel, bit for bit."""
 from __future__ import annotations
@@ -9,15 +9,15 @@ import numpy as np
 import pytest
 import torch
 
-from herdrl.models import build_model, relational_fused
-from herdrl.models.relational_kernel import RelationalKernel
-from herdrl.updates import (
+from herdrl.learn.updates import (
     AutogradUpdate,
     FusedUpdate,
     KernelUpdate,
     flatten_parameters,
     make_update,
 )
+from herdrl.models import build_model, relational_fused
+from herdrl.models.relational_kernel import RelationalKernel
 
 needs_sgemm = pytest.mark.skipif(not relational_fused.fused_available(),
                                  reason="this torch build exports no BLAS sgemm_ (the fused "

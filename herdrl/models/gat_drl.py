@@ -12,7 +12,12 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from herdrl.models.common import SELF_DIM, check_rows, init_xavier_uniform_zero_bias, mlp
+from herdrl.models.common import (
+    SELF_DIM,
+    check_rows,
+    init_xavier_uniform_zero_bias,
+    mlp,
+)
 
 MASKED = -9e15
 

@@ -16,7 +16,7 @@ every block's context term from the concatenated block sums [S_robot, S_humans, 
 one more per multi-node block adds its self term. The maths is GraphConv's (only the
 summation order differs) and the parameters stay GraphConv's: stacked per edge type,
 rel_weight (E, out, in), rel_bias (E, out), root_weight (E, out, in). The selection
-coefficients are computed once per block layout from the dense adjacency of herdrl.graphs.
+coefficients are computed once per block layout from the dense adjacency of herdrl.models.graphs.
 """
 from __future__ import annotations
 
@@ -28,9 +28,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from herdrl.graphs import DenseGraph
 from herdrl.models import relational_fused, relational_kernel
 from herdrl.models.common import SELF_DIM, check_rows, mlp
+from herdrl.models.graphs import DenseGraph
 
 
 class BlockPlan(NamedTuple):

@@ -1,14 +1,14 @@
 """HeR-DRL: heterogeneous relational value network (spec §5.1 multi, §5.2 single).
 
-Node types: center robot, human, other robot (multi only). Edge types per `herdrl.graphs`:
+Node types: center robot, human, other robot (multi only). Edge types per `herdrl.models.graphs`:
 multi has up to 8 (HCRI, CRORI, HORI both ways; HHI; ORORI), single has 3 (HCRI both ways,
 HHI). Each edge type has its own GraphConv; messages arriving at a node are summed over edge
 types, then ReLU. Two such layers (32 -> 32); V = mlp(32, [150, 100, 100, 1])(robot node).
 """
 from __future__ import annotations
 
-from herdrl.graphs import DenseGraph, EdgeType, her_edge_types, hetero_graph
 from herdrl.models.graph_conv import RelationalValueNet
+from herdrl.models.graphs import DenseGraph, EdgeType, her_edge_types, hetero_graph
 
 
 class HeRDRL(RelationalValueNet):

@@ -5,8 +5,8 @@ the complete directed graph without self loops over the robot and all agents.
 """
 from __future__ import annotations
 
-from herdrl.graphs import DenseGraph, complete_graph
 from herdrl.models.graph_conv import RelationalValueNet
+from herdrl.models.graphs import DenseGraph, complete_graph
 
 
 class HoRDRL(RelationalValueNet):

@@ -10,7 +10,7 @@ update_speed.py measures the three implementations side by side). The sums follo
 order (see `_col_sums`), so losses, gradients and values are the torch kernel's to the bit and
 a training run gives the same log whichever implementation it uses.
 
-Users: `herdrl.updates.FusedUpdate` (training) and `RelationalValueNet.forward` without
+Users: `herdrl.learn.updates.FusedUpdate` (training) and `RelationalValueNet.forward` without
 gradients (acting, validation, TD targets, evaluation), through `inference_value`.
 `fused_available()` says whether this torch build exports `sgemm_` (x86-64 Linux wheels, MKL);
 elsewhere both fall back to the torch kernel. tests/test_updates.py checks the bits.
@@ -542,7 +542,7 @@ class FusedRelational:
     """The compiled forward / step of one RelationalValueNet, for weights laid out as
     `parameter_spans` says (name -> (offset, size) in one flat float32 buffer).
 
-    flat: a buffer the model's parameters are views into (herdrl.updates.FusedUpdate), whose
+    flat: a buffer the model's parameters are views into (herdrl.learn.updates.FusedUpdate), whose
     .grad receives the step's gradients; without it, `value(states, P)` takes the weights as
     an argument (`inference_value` packs them per call)."""
 

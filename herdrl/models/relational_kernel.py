@@ -1,7 +1,7 @@
 """RelationalValueNet (HeR-DRL, HoR-DRL) as 2-D matmuls, with its backward pass written out.
 
 `RelationalValueNet.forward` is `RelationalKernel(model).forward(x)`; training
-(`herdrl.updates.KernelUpdate`) uses `forward(x, keep=True)` then `backward`, which writes every
+(`herdrl.learn.updates.KernelUpdate`) uses `forward(x, keep=True)` then `backward`, which writes every
 parameter's gradient without autograd.
 
 Why: at the training batch size (100 samples x 8 nodes) autograd's per-op bookkeeping, not the
@@ -77,7 +77,7 @@ class RelationalKernel:
 
     grads: name -> tensor shaped like that parameter, where `backward` writes dL/dp (required
     for backward only). stacked: conv name -> ((2E, out * in) weight view, its gradient view)
-    when rel_weight and root_weight lie next to each other (herdrl.updates lays them out so).
+    when rel_weight and root_weight lie next to each other (herdrl.learn.updates lays them out so).
     """
 
     def __init__(self, model, grads: dict | None = None, stacked: dict | None = None):
@@ -201,7 +201,7 @@ class RelationalKernel:
         c1, c2 = self.convs
         if c1.g_stacked is None or c2.g_stacked is None:
             raise ValueError("RelationalKernel.backward needs `grads` and `stacked` gradient "
-                             "views (see herdrl.updates.KernelUpdate)")
+                             "views (see herdrl.learn.updates.KernelUpdate)")
         _, o, i = c1.rel_weight.shape
         _, o2, i2 = c2.rel_weight.shape
 

@@ -1,0 +1,1 @@
+"""Layer 5: evaluation on the fixed test cases and the results cache."""

@@ -1,0 +1,1 @@
+"""Layer 4: training: the DQN-style trainer and its update steps."""

@@ -1,0 +1,152 @@
+"""One Adam step of MSE(V(s), y) on a minibatch: the trainer's learning step.
+
+Two implementations of the same step, chosen by `make_update(model, lr, backward)`:
+- `AutogradUpdate`: loss.backward(), then torch's fused Adam over the model's parameters.
+- `KernelUpdate` (HeR-DRL / HoR-DRL, i.e. `RelationalValueNet`): the hand-written backward of
+  `herdrl.models.relational_kernel`. The model's parameters become views into one flat buffer,
+  so Adam is one call of the same fused kernel over all of them (Adam is elementwise: the update
+  is per-parameter Adam's). tests/test_updates.py checks both against each other.
+
+`step(states, targets)` returns the minibatch loss as a 0-d tensor; `step_rows(storage,
+targets, idx)` steps on rows idx of replay storage and returns it as a float (what the trainer
+calls). Both keep `optimizer` (for checkpoints).
+"""
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from herdrl.models.graph_conv import RelationalValueNet
+from herdrl.models.relational_fused import (
+    FusedRelational,
+    fused_available,
+    parameter_order,
+)
+from herdrl.models.relational_kernel import RelationalKernel
+
+BACKWARDS = ("auto", "autograd", "kernel", "fused")
+
+
+def squeeze_frames(x: torch.Tensor) -> torch.Tensor:
+    """Replay rows (B, 1, M, D) -> (B, M, D) for single-frame models; stacks stay (B, F, M, D)."""
+    return x[:, 0] if x.shape[1] == 1 else x
+
+
+class _RowsStep:
+    def step_rows(self, states: torch.Tensor, targets: torch.Tensor, idx) -> float:
+        """One step on the minibatch states[idx], targets[idx] of replay storage (C, F, N, D)
+        and (C,); returns the loss as a float."""
+        i = torch.from_numpy(idx)
+        return self.step(squeeze_frames(states.index_select(0, i)),
+                         targets.index_select(0, i)).item()
+
+
+class AutogradUpdate(_RowsStep):
+    def __init__(self, model: nn.Module, lr: float):
+        self.model = model
+        self.optimizer = torch.optim.Adam(model.parameters(), lr=lr, fused=True)
+
+    def step(self, states: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+        loss = nn.functional.mse_loss(self.model(states), targets)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        return loss.detach()
+
+
+def flatten_parameters(model: nn.Module, order: list[str]) -> tuple[nn.Parameter, dict]:
+    """Move the parameters named in `order` (all of the model's, each once) into one flat buffer,
+    values kept, and return it as a Parameter whose .grad is a second flat buffer, with
+    name -> (offset, size). The module's parameters stay Parameters (views into the buffer)."""
+    params = dict(model.named_parameters())
+    if sorted(order) != sorted(params):
+        raise ValueError(f"order must list every parameter once: {sorted(params)}")
+    total = sum(params[n].numel() for n in order)
+    flat = nn.Parameter(torch.empty(total, dtype=params[order[0]].dtype))
+    flat.grad = torch.zeros_like(flat)
+    spans, offset = {}, 0
+    with torch.no_grad():
+        for name in order:
+            p, size = params[name], params[name].numel()
+            flat[offset:offset + size].copy_(p.reshape(-1))
+            p.data = flat.data[offset:offset + size].view_as(p)
+            spans[name] = (offset, size)
+            offset += size
+    return flat, spans
+
+
+class KernelUpdate(_RowsStep):
+    def __init__(self, model: RelationalValueNet, lr: float):
+        if not isinstance(model, RelationalValueNet):
+            raise ValueError(f"the hand-written backward exists for HeR-DRL / HoR-DRL only, "
+                             f"not {type(model).__name__}; use backward='autograd'")
+        self.model = model
+        # rel_weight then root_weight of each conv: together one (2E, o*i) matrix
+        self.flat, spans = flatten_parameters(model, parameter_order(model))
+        params = dict(model.named_parameters())
+        grads = {n: self.flat.grad[o:o + s].view_as(params[n]) for n, (o, s) in spans.items()}
+        stacked = {}
+        for c in ("conv1", "conv2"):
+            e, out, inp = params[f"{c}.rel_weight"].shape
+            start = spans[f"{c}.rel_weight"][0]
+            span = slice(start, start + 2 * e * out * inp)
+            stacked[c] = (self.flat.data[span].view(2 * e, out * inp),
+                          self.flat.grad[span].view(2 * e, out * inp))
+        self.kernel = RelationalKernel(model, grads, stacked)
+        self.spans = spans
+        self.optimizer = torch.optim.Adam([self.flat], lr=lr, fused=True)
+
+    @torch.no_grad()
+    def step(self, states: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+        value, saved = self.kernel.forward(states, keep=True)
+        diff = value - targets
+        self.kernel.backward(saved, diff * (2.0 / diff.numel()))
+        self._adam()
+        return diff.square().mean()
+
+    def _adam(self) -> None:
+        """optimizer.step(), minus its Python bookkeeping: the same fused kernel on the same
+        state tensors (torch.optim.Adam's `_fused_adam` for one parameter)."""
+        state = self.optimizer.state[self.flat]
+        if not state or not hasattr(torch, "_fused_adam_"):
+            self.optimizer.step()  # creates the state on the first call
+            return
+        group = self.optimizer.param_groups[0]
+        state["step"].add_(1)
+        torch._fused_adam_([self.flat.data], [self.flat.grad], [state["exp_avg"]],
+                           [state["exp_avg_sq"]], [], [state["step"]], amsgrad=False,
+                           lr=group["lr"], beta1=group["betas"][0], beta2=group["betas"][1],
+                           weight_decay=group["weight_decay"], eps=group["eps"],
+                           maximize=False, grad_scale=None, found_inf=None)
+
+
+class FusedUpdate(KernelUpdate):
+    """KernelUpdate's parameter layout and Adam, with forward + backward as one compiled call
+    (herdrl.models.relational_fused)."""
+
+    def __init__(self, model: RelationalValueNet, lr: float):
+        super().__init__(model, lr)
+        self.fused = FusedRelational(model, self.spans, self.flat)
+
+    def step(self, states: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+        loss = self.fused.step(states, targets)  # no autograd anywhere: no no_grad() needed
+        self._adam()
+        return torch.tensor(loss)
+
+    def step_rows(self, states: torch.Tensor, targets: torch.Tensor, idx) -> float:
+        loss = self.fused.step_rows(states, targets, idx)  # the gather is compiled too
+        self._adam()
+        return float(loss)
+
+
+def make_update(model: nn.Module, lr: float, backward: str = "auto"):
+    """'fused' or 'kernel' (HeR/HoR only), 'autograd', or 'auto' = the fastest that exists
+    for the model: fused where this torch exports BLAS sgemm_, else kernel, else autograd."""
+    if backward not in BACKWARDS:
+        raise ValueError(f"unknown backward {backward!r}; expected one of {BACKWARDS}")
+    relational = isinstance(model, RelationalValueNet)
+    if backward == "fused" or (backward == "auto" and relational and fused_available()):
+        return FusedUpdate(model, lr)
+    if backward == "kernel" or (backward == "auto" and relational):
+        return KernelUpdate(model, lr)
+    return AutogradUpdate(model, lr)

@@ -1,0 +1,119 @@
+"""Greedy one-step-lookahead action selection with a state-value network (spec §4.2).
+
+For every environment and every candidate action a at once:
+    Q_a = r_env(s, a) + gamma^(dt * v_pref) * V(s'_a)
+in float32 (the authors turn the rewards into a float32 tensor), then the first maximum wins
+(torch.argmax). One forward pass covers all environments x actions. During training an
+epsilon-greedy hook replaces the choice by a uniform random action with probability epsilon.
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import torch
+
+from herdrl.policies.observation import ObservationSpec, current_rows, lookahead_rows
+from herdrl.sim.env import JointState, Lookahead
+from herdrl.sim.metrics import GAMMA
+
+
+class ValuePolicy:
+    """A value network acting greedily through `VecCrowdEnv.lookahead()`.
+
+    model: (B, N, D) -> (B,); spec: how rows are built; epsilon / rng: exploration (training).
+    """
+
+    needs_lookahead = True
+
+    def __init__(self, model: torch.nn.Module, spec: ObservationSpec, name: str = "value",
+                 gamma: float = GAMMA, dt: float = 0.25, epsilon: float = 0.0,
+                 rng: np.random.Generator | None = None):
+        self.model = model
+        self.spec = spec
+        self.name = name
+        self.discount = gamma ** (dt * 1.0)  # v_pref = 1 for the robot (spec §1.1)
+        self.epsilon = float(epsilon)
+        self.rng = rng or np.random.default_rng(0)
+        self.last_values: torch.Tensor | None = None  # (E, A) action values of the last call
+
+    def reset(self, env_ids) -> None:
+        """Stateless between episodes (frame-stacking policies override this)."""
+
+    def model_inputs(self, state: JointState, look: Lookahead) -> torch.Tensor:
+        """(E, A, ...) network input of every candidate next state: rows (E, A, M, D)."""
+        return lookahead_rows(state, look, self.spec)
+
+    def values(self, state: JointState, look: Lookahead) -> torch.Tensor:
+        """(E, A) action values Q = r + discount * V(s')."""
+        rows = self.model_inputs(state, look)
+        num_env, num_act = rows.shape[:2]
+        with torch.no_grad():
+            v = self.model(rows.reshape(num_env * num_act, *rows.shape[2:]))
+        rewards = torch.from_numpy(look.outcome.reward.astype(np.float32))
+        return rewards + v.reshape(num_env, num_act) * self.discount
+
+    def act(self, state: JointState, look: Lookahead | None) -> np.ndarray:
+        if look is None:
+            raise ValueError(f"{self.name} needs the environment's lookahead()")
+        q = self.values(state, look)
+        self.last_values = q
+        actions = q.argmax(dim=1).numpy().astype(np.int64)
+        if self.epsilon > 0:
+            explore = self.rng.random(actions.shape[0]) < self.epsilon
+            actions[explore] = self.rng.integers(0, q.shape[1], explore.sum())
+        return actions
+
+
+class FrameStackValuePolicy(ValuePolicy):
+    """ValuePolicy for 3-frame models (ST2, spec §5.7): the network sees, per action,
+    [rows(s_robot,t + o_{t-1}), rows(s_robot,t + o_t), rows(s'_robot(a) + o'(a))], the two history
+    frames paired with the current robot state and shared by all actions; at an episode's
+    start o_{t-1} = o_t. The model takes (B, 3, N, D)."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._prev_pos: np.ndarray | None = None  # (E, M, 2) o_{t-1}
+        self._prev_vel: np.ndarray | None = None
+        self._fresh: np.ndarray | None = None  # (E,) True right after reset
+
+    def reset(self, env_ids) -> None:
+        if self._fresh is not None:
+            self._fresh[np.atleast_1d(env_ids)] = True
+
+    def model_inputs(self, state: JointState, look: Lookahead) -> torch.Tensor:
+        """(E, A, 3, M, D): two history frames shared by all actions, then the lookahead."""
+        num_env = state.agent_pos.shape[0]
+        if self._fresh is None or self._fresh.shape[0] != num_env:
+            self._fresh = np.ones(num_env, dtype=bool)
+            self._prev_pos, self._prev_vel = state.agent_pos.copy(), state.agent_vel.copy()
+        fresh = self._fresh
+        self._prev_pos[fresh] = state.agent_pos[fresh]
+        self._prev_vel[fresh] = state.agent_vel[fresh]
+        self._fresh[:] = False
+        previous = replace(state, agent_pos=self._prev_pos, agent_vel=self._prev_vel)
+        history = torch.stack([current_rows(previous, self.spec), current_rows(state, self.spec)],
+                              dim=1)  # (E, 2, M, D)
+        nxt = lookahead_rows(state, look, self.spec)  # (E, A, M, D)
+        num_act = nxt.shape[1]
+        self._prev_pos, self._prev_vel = state.agent_pos.copy(), state.agent_vel.copy()
+        return torch.cat([history[:, None].expand(-1, num_act, -1, -1, -1),
+                          nxt[:, :, None]], dim=2)
+
+
+def policy_from_checkpoint(path, profile: str | None = None) -> tuple[ValuePolicy, dict]:
+    """Load a herdrl checkpoint as an evaluation policy; returns (policy, metadata).
+
+    The observation profile defaults to the one the checkpoint was trained (or imported) with.
+    """
+    from herdrl.policies.checkpoints import load_checkpoint
+
+    model, meta = load_checkpoint(path)
+    spec = ObservationSpec(profile or meta.get("profile", "paper"),
+                           multi=(meta["variant"] == "multi"),
+                           category=not meta["method"].endswith("-nocate"))
+    # The authors never call eval(): their ST2 keeps dropout on at test time (spec §5.7). No other
+    # model has dropout or batch norm, so the mode matters for ST2 only.
+    model.train(meta["method"] == "st2" and spec.profile == "authors")
+    cls = FrameStackValuePolicy if meta["method"] == "st2" else ValuePolicy
+    return cls(model, spec, name=meta["method"]), meta
