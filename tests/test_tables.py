@@ -268,3 +268,96 @@ def test_committed_latex_tables_compile(tmp_path):
     for f in files:
         shutil.copy(f, tmp_path / f.name)
     _compile([tmp_path / f.name for f in files], tmp_path)
+
+
+# -- seed-level intervals -------------------------------------------------------------------
+
+def _seed_arrays(p_success, n=400, seed=0):
+    rng = np.random.default_rng(seed)
+    success = rng.random(n) < p_success
+    steps = rng.integers(30, 80, n).astype(float)
+    disc = rng.integers(0, 4, n).astype(float)
+    return st.CaseArrays(np.arange(n), success, ~success & (rng.random(n) < 0.5),
+                         np.where(success, steps * 0.25, 0.0), steps, disc,
+                         disc * rng.uniform(0.05, 0.2, n))
+
+
+def test_seed_level_interval_mean_and_width():
+    alike = [_seed_arrays(0.9, seed=s) for s in range(3)]
+    spread = [_seed_arrays(p, seed=s) for s, p in enumerate((0.75, 0.9, 0.99))]
+    for per_seed in (alike, spread):
+        for metric in ("success_rate", "nav_time", "danger_frequency", "min_dist_in_danger"):
+            mean, lo, hi = st.seed_level_interval(per_seed, metric)
+            assert mean == pytest.approx(np.mean([st.estimate(c, metric) for c in per_seed]))
+            assert lo <= mean <= hi
+    width = {name: np.subtract(*st.seed_level_interval(s, "success_rate")[2:0:-1])
+             for name, s in (("alike", alike), ("spread", spread))}
+    # seeds that disagree widen the interval beyond what the test cases alone give
+    assert width["spread"] > 1.5 * width["alike"]
+    assert st.seed_level_interval(spread, "success_rate") == \
+        st.seed_level_interval(spread, "success_rate")  # fixed resampling seed
+
+
+def test_seed_level_interval_refuses_unpaired_or_single_seeds():
+    a = _seed_arrays(0.9)
+    with pytest.raises(ValueError, match="at least 2 seeds"):
+        st.seed_level_interval([a], "success_rate")
+    shifted = st.CaseArrays(a.case + 1, a.success, a.collision, a.nav_time, a.counted_steps,
+                            a.discomfort_steps, a.danger_dist_sum)
+    with pytest.raises(ValueError, match="same cases"):
+        st.seed_level_interval([a, shifted], "success_rate")
+
+
+def test_seed_mean_row_replaces_seed_rows_in_markdown_not_in_csv(tmp_path):
+    per_seed = [_seed_arrays(p, seed=s) for s, p in enumerate((0.8, 0.9, 0.95))]
+    rows = [tb.result_row("5H", "her-drl", f"ours seed {s}", "new-goal", "cached", c)
+            for s, c in enumerate(per_seed)]
+    mean = tb.seed_mean_row(rows, [0, 1, 2])
+    assert mean.values["success_rate"] == pytest.approx(
+        100 * np.mean([c.success.mean() for c in per_seed]))
+    lo, hi = mean.ci["success_rate"]
+    assert lo < mean.values["success_rate"] < hi
+    table = tb.Table("T", rows + [mean]).mark_best()
+    md = tb.to_markdown(table)
+    assert "ours seed 1" not in md and tb.SEED_MEAN in md
+    assert f"[{tb.fmt(lo, 1)}, {tb.fmt(hi, 1)}]" in md
+    assert "mean of 3 training seeds (0, 1, 2)" in md
+    tex = tb.to_latex(table)
+    assert "ours seed 1" not in tex and tb.tex_escape(tb.SEED_MEAN) in tex
+    paths = tb.write_table(table, tmp_path / "t")
+    with paths["csv"].open() as fh:
+        csv_rows = list(csv.DictReader(fh))
+    assert [r["source"] for r in csv_rows] == ["ours seed 0", "ours seed 1", "ours seed 2",
+                                               tb.SEED_MEAN]
+    assert csv_rows[-1]["seeds"] == "0 1 2"
+    assert [r["summarised_by_seed_mean"] for r in csv_rows] == ["True"] * 3 + [""]
+    with pytest.raises(ValueError, match="one method"):
+        tb.seed_mean_row([rows[0], tb.result_row("5H", "hor-drl", "ours seed 1", "new-goal",
+                                                 "cached", per_seed[1])], [0, 1])
+
+
+def test_evaluation_rows_add_a_seed_mean_per_setting(monkeypatch):
+    from types import SimpleNamespace
+
+    from herdrl.evaluation import results_cache as rc
+
+    outcomes = {0: ["success", "success", "collision", "success"],
+                1: ["success", "timeout", "success", "success"],
+                2: ["success", "success", "success", "success"]}
+    known = [SimpleNamespace(seed=s, label=f"ours seed {s}") for s in outcomes]
+
+    def lookup(k, scenario, *, cases, humans_after_goal, backend, compute):
+        records = [_record(i, status, 40 + i) for i, status in enumerate(outcomes[k.seed])]
+        return SimpleNamespace(records=records, meta={}, label="cached")
+
+    monkeypatch.setattr(rc, "known_checkpoints",
+                        lambda method, variant, source: known if source == "ours" else [])
+    monkeypatch.setattr(rc, "lookup", lookup)
+    rows = tb.evaluation_rows("5H", "her-drl", "single", "5H", table="I", sources=("ours",),
+                              cases=4, resamples=200, log=lambda *_: None)
+    shown = [(r.source, r.setting) for r in rows if not r.detail]
+    assert shown == [("paper", ""), (tb.SEED_MEAN, "new-goal"), (tb.SEED_MEAN, "stop")]
+    mean = rows[4]
+    assert [r.source for r in rows[1:4]] == ["ours seed 0", "ours seed 1", "ours seed 2"]
+    assert mean.values["success_rate"] == pytest.approx(100 * (3 / 4 + 3 / 4 + 1) / 3)
+    assert mean.extra["seeds"] == "0 1 2"

@@ -142,3 +142,33 @@ def paired_mean(diff: np.ndarray, resamples: int = RESAMPLES,
         return math.nan, math.nan, math.nan
     idx = resample_indices(diff.size, resamples, seed)
     return (float(diff.mean()), *percentile(diff[idx].mean(axis=-1)))
+
+
+def seed_level_interval(per_seed: list[CaseArrays], metric: str, resamples: int = RESAMPLES,
+                        seed: int = SEED, level: float = 0.95) -> tuple[float, float, float]:
+    """(mean over training seeds, low, high) of `metric`: each seed's value on its test
+    cases, averaged with equal weight per seed, and a 95 % interval that accounts for both
+    the training seeds and the test cases.
+
+    Every seed is evaluated on the same test cases (a crossed design: seed x case), so one
+    replicate draws K seeds with replacement and one set of n case indices, shared by the
+    drawn seeds, and averages the drawn seeds' values on those cases; the interval is the
+    percentile interval of the replicates. Resampling cases once for all seeds keeps the
+    difficulty of a case common to every seed, as it is. With few seeds (3: only 10 distinct
+    seed draws) the seed level is coarse and the interval tends to be too narrow; the number
+    of seeds is always printed beside it."""
+    if len(per_seed) < 2:
+        raise ValueError(f"a seed-level interval needs at least 2 seeds, got {len(per_seed)}")
+    first = per_seed[0]
+    for c in per_seed[1:]:
+        if len(c) != len(first) or not np.array_equal(c.case, first.case):
+            raise ValueError("every seed must be evaluated on the same cases in the same order "
+                             f"(got {len(first)} and {len(c)} cases)")
+    k, n = len(per_seed), len(first)
+    rng = np.random.default_rng(seed)
+    seeds = rng.integers(0, k, size=(resamples, k))
+    cases = rng.integers(0, n, size=(resamples, n))
+    values = np.stack([estimate(c, metric, cases) for c in per_seed])  # (K, R)
+    replicates = values[seeds, np.arange(resamples)[:, None]].mean(axis=1)  # (R,)
+    point = float(np.mean([estimate(c, metric) for c in per_seed]))
+    return (point, *percentile(replicates, level))

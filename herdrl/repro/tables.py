@@ -23,10 +23,12 @@ from pathlib import Path
 import numpy as np
 
 from herdrl.repro.paper_values import COLUMNS, DISPLAY_NAMES, METRICS, PaperRow
-from herdrl.repro.stats import RESAMPLES, SEED, CaseArrays, estimate, intervals
+from herdrl.repro.stats import (RESAMPLES, SEED, CaseArrays, estimate, intervals,
+                                seed_level_interval)
 from herdrl.util.atomic import atomic_write_text
 
 PAPER = "paper"
+SEED_MEAN = "ours, mean over seeds"  # the source of a row averaging our training seeds
 
 
 # -- formatting -----------------------------------------------------------------------------
@@ -83,6 +85,8 @@ class Row:
     notes: list[str] = field(default_factory=list)
     best: dict = field(default_factory=dict)  # metric -> bool
     extra: dict = field(default_factory=dict)  # other numbers for the CSV (e.g. timeout_rate)
+    detail: bool = False  # a per-seed row summarised by a seed-mean row: in the CSV only
+    arrays: CaseArrays | None = field(default=None, repr=False)  # the per-case results
 
     @property
     def label(self) -> str:
@@ -118,7 +122,34 @@ def result_row(group: str, method: str, source: str, setting: str, status: str,
     extra = {"timeout_rate": 100.0 * estimate(cases, "timeout_rate")}
     return Row(group, method, source, setting, status, values, scaled, len(cases), {},
                {k: v for k, v in (paper or {}).items() if v is not None}, list(notes),
-               extra=extra)
+               extra=extra, arrays=cases)
+
+
+def seed_mean_row(seed_rows: Sequence[Row], seeds: Sequence[int], resamples: int = RESAMPLES,
+                  seed: int = SEED) -> Row:
+    """The mean over training seeds of rows of one method, scenario and setting (each with
+    its per-case `arrays`, all on the same cases), with seed-level 95 % intervals
+    (stats.seed_level_interval). The per-seed rows become CSV-only details."""
+    first = seed_rows[0]
+    if len({(r.group, r.method, r.setting) for r in seed_rows}) != 1:
+        raise ValueError("a seed mean averages rows of one method, scenario and setting")
+    per_seed = [r.arrays for r in seed_rows]
+    values, ci, extra = {}, {}, {}
+    for metric in (*METRICS, "timeout_rate"):
+        scale = COLUMNS[metric][3] if metric in COLUMNS else 100.0
+        point, lo, hi = seed_level_interval(per_seed, metric, resamples, seed)
+        if metric in COLUMNS:
+            values[metric], ci[metric] = point * scale, (lo * scale, hi * scale)
+        else:
+            extra[metric] = point * scale
+    for r in seed_rows:
+        r.detail = True
+        r.extra["summarised_by_seed_mean"] = True
+    extra["seeds"] = " ".join(str(s) for s in seeds)
+    note = (f"mean of {len(seeds)} training seeds ({', '.join(map(str, seeds))}); "
+            "[95 % interval over seeds and test cases]; each seed's row is in the CSV")
+    return Row(first.group, first.method, SEED_MEAN, first.setting, first.status, values, ci,
+               first.cases, {}, dict(first.paper), [note], extra=extra)
 
 
 def missing_row(group: str, method: str, source: str, setting: str, status: str, reason: str,
@@ -143,7 +174,8 @@ class Table:
         have are not ranked, and say so."""
         peers: dict[tuple, list[Row]] = {}
         for r in self.rows:
-            peers.setdefault((r.group, r.source, r.setting), []).append(r)
+            if not r.detail:
+                peers.setdefault((r.group, r.source, r.setting), []).append(r)
         for rows in peers.values():
             most = max((r.cases or 0) for r in rows)
             ranked = [r for r in rows if r.is_paper or (r.values and r.cases == most)]
@@ -191,9 +223,19 @@ def _source_text(r: Row) -> str:
     return r.source if not r.setting else f"{r.source}, {r.setting}"
 
 
+def _with_interval(r: Row, metric: str, text: str) -> str:
+    """A seed-mean row's value with its interval: '97.6 [96.1, 98.9]'."""
+    if r.source != SEED_MEAN or metric not in r.ci:
+        return text
+    digits = COLUMNS[metric][4]
+    lo, hi = r.ci[metric]
+    return f"{text} [{fmt(lo, digits)}, {fmt(hi, digits)}]"
+
+
 def _md_value(r: Row, metric: str) -> str:
     text = r.text(metric)
-    return bold(text, "md") if r.best.get(metric) and text != "–" else text
+    return _with_interval(r, metric, bold(text, "md") if r.best.get(metric) and text != "–"
+                          else text)
 
 
 def to_markdown(table: Table) -> str:
@@ -206,7 +248,7 @@ def to_markdown(table: Table) -> str:
         lines += [f"#### {group}", "", "| " + " | ".join(cols) + " |",
                   "|" + "---|" * 2 + "---:|" * (len(cols) - 2)]
         previous = None
-        for r in (r for r in table.rows if r.group == group):
+        for r in (r for r in table.rows if r.group == group and not r.detail):
             source = _source_text(r) + "".join(f" [{notes.mark(n)}]" for n in r.notes)
             method = r.label if r.method != previous else ""
             previous = r.method
@@ -278,15 +320,16 @@ def to_latex(table: Table, label: str = "") -> str:
         lines += ["\\midrule",
                   f"\\multicolumn{{{ncols}}}{{l}}{{\\emph{{{tex_escape(group)}}}}} \\\\"]
         previous = None
-        for r in (r for r in table.rows if r.group == group):
+        for r in (r for r in table.rows if r.group == group and not r.detail):
             source = tex_escape(_source_text(r))
             if r.notes:
                 source += "$^{" + ",".join(str(notes.mark(n)) for n in r.notes) + "}$"
             method = tex_escape(r.label) if r.method != previous else ""
             previous = r.method
             if r.values:
-                values = [bold(tex_escape(r.text(m)), "tex") if r.best.get(m) else
-                          tex_escape(r.text(m)) for m in table.metrics]
+                values = [tex_escape(_with_interval(r, m, r.text(m))) for m in table.metrics]
+                values = [bold(v, "tex") if r.best.get(m) else v
+                          for v, m in zip(values, table.metrics)]
             else:
                 values = [(f"\\multicolumn{{{len(table.metrics)}}}{{l}}"
                            f"{{{tex_escape(r.status)}}}")]
@@ -381,11 +424,16 @@ def evaluation_rows(group: str, method: str, variant: str, scenario: str, *, tab
                                     paper))
             log(f"{label} {method} {variant} {scenario}: {what}")
             continue
-        for k in known:
-            for setting in settings:
-                rows.append(_evaluated_row(rc, group, method, k, scenario, setting, n, cases,
-                                           paper, backend, compute, pending, resamples, seed,
-                                           log))
+        for setting in settings:
+            evaluated = [(k, _evaluated_row(rc, group, method, k, scenario, setting, n, cases,
+                                            paper, backend, compute, pending, resamples, seed,
+                                            log)) for k in known]
+            rows += [row for _, row in evaluated]
+            seeded = [(k.seed, row) for k, row in evaluated
+                      if source == "ours" and row.arrays is not None]
+            if len(seeded) >= 2 and len({len(row.arrays) for _, row in seeded}) == 1:
+                rows.append(seed_mean_row([row for _, row in seeded],
+                                          [s for s, _ in seeded], resamples, seed))
     return rows
 
 
