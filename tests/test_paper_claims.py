@@ -122,3 +122,56 @@ def test_claims_markdown_and_csv():
     assert "#### What each source shows" in text
     csv_rows = cl.to_csv_rows(rows)
     assert csv_rows[0]["paper's table: verdict"] == cl.CONTRADICTED
+
+
+# -- several training seeds -----------------------------------------------------------------
+
+def _seeded(n_success, n_collision, n_timeout, heading=1.0, shift=0):
+    """One seed's records, its outcomes rotated by `shift` cases (a different training)."""
+    recs = _records(n_success, n_collision, n_timeout, heading=heading, disc_every=3)
+    statuses = [r.status for r in recs]
+    statuses = statuses[shift:] + statuses[:shift]
+    return [EpisodeRecord(**{**r.__dict__, "status": s}) for r, s in zip(recs, statuses)]
+
+
+def _same(a: cl.Estimate, b: cl.Estimate) -> bool:
+    """Equal up to the rounding of a mean of identical copies."""
+    return all(x == pytest.approx(y, rel=1e-12, abs=1e-12)
+               for x, y in ((a.value, b.value), (a.low, b.low), (a.high, b.high)))
+
+
+def test_seeds_source_with_copies_of_one_run_equals_the_single_run():
+    her, hor = _seeded(90, 6, 4), _seeded(82, 12, 6, heading=1.5, shift=5)
+    single = cl.MeasuredSource("one", {("her-drl", "5H2O"): her, ("hor-drl", "5H2O"): hor,
+                                       ("her-drl", "5H3O"): hor}, resamples=300)
+    seeds = cl.SeedsSource("copies", {("her-drl", "5H2O"): [her, her],
+                                      ("hor-drl", "5H2O"): [hor, hor, hor],
+                                      ("her-drl", "5H3O"): [hor, hor]}, resamples=300)
+    for metric in ("success_rate", "collision_rate", "nav_time", "danger_frequency"):
+        assert seeds.value("her-drl", "5H2O", metric) == \
+            pytest.approx(single.value("her-drl", "5H2O", metric), rel=1e-12)
+        assert _same(seeds.diff("her-drl", "hor-drl", "5H2O", metric),
+                     single.diff("her-drl", "hor-drl", "5H2O", metric))
+    assert _same(seeds.reduction("her-drl", "hor-drl", "5H2O", "danger_frequency"),
+                 single.reduction("her-drl", "hor-drl", "5H2O", "danger_frequency"))
+    assert _same(seeds.step("her-drl", "5H2O", "5H3O", "success_rate"),
+                 single.step("her-drl", "5H2O", "5H3O", "success_rate"))
+    assert seeds.smooth_diff("her-drl", "hor-drl", "5H2O", "heading_change").value == \
+        pytest.approx(single.smooth_diff("her-drl", "hor-drl", "5H2O", "heading_change").value)
+
+
+def test_seeds_source_widens_with_disagreeing_seeds_and_needs_two():
+    her = [_seeded(90, 6, 4, shift=k) for k in range(3)]
+    spread = [_seeded(n, 100 - n - 2, 2, shift=k) for k, n in enumerate((70, 85, 97))]
+    hor = [_seeded(84, 10, 6, shift=k + 1) for k in range(3)]
+    alike = cl.SeedsSource("alike", {("her-drl", "5H2O"): her, ("hor-drl", "5H2O"): hor},
+                           resamples=400)
+    apart = cl.SeedsSource("apart", {("her-drl", "5H2O"): spread, ("hor-drl", "5H2O"): hor},
+                           resamples=400)
+    narrow = alike.diff("her-drl", "hor-drl", "5H2O", "success_rate")
+    wide = apart.diff("her-drl", "hor-drl", "5H2O", "success_rate")
+    assert narrow.low <= narrow.value <= narrow.high and wide.low <= wide.value <= wide.high
+    assert wide.high - wide.low > 1.5 * (narrow.high - narrow.low)
+    one = cl.SeedsSource("one", {("her-drl", "5H2O"): her[:1], ("hor-drl", "5H2O"): hor})
+    finding = cl.check(cl.CLAIMS[12], one)
+    assert finding.verdict == cl.NOT_EVALUATED and "1 training seed(s) of HeR-DRL" in finding.text

@@ -190,6 +190,113 @@ class MeasuredSource:
         return Estimate(*paired_mean(d, self.resamples, self.seed))
 
 
+class SeedsSource:
+    """Several training seeds of each method: `records[(method, scenario)]` -> one list of
+    EpisodeRecords per seed, every seed on the same test cases. A value is the mean over
+    seeds; an interval resamples the seeds of each method (independently for two methods:
+    they are separate trainings) and the test cases (once, shared by every seed and method
+    of a comparison: the cases are the same), as stats.seed_level_interval does. A method
+    with fewer than `min_seeds` seeds is Missing."""
+
+    def __init__(self, name: str, records: Mapping[tuple[str, str], Sequence[Sequence]],
+                 resamples: int = 2000, seed: int = 0, min_seeds: int = 2):
+        self.name, self._records = name, dict(records)
+        self.resamples, self.seed, self.min_seeds = resamples, seed, min_seeds
+
+    def _seeds(self, method: str, scenario: str) -> list[dict]:
+        runs = [run for run in self._records.get((method, scenario), ()) if run]
+        if len(runs) < self.min_seeds:
+            raise Missing(f"{len(runs)} training seed(s) of {_name(method)} on {scenario}; "
+                          f"a seed-level estimate needs {self.min_seeds}")
+        return [{r.case: r for r in run} for run in runs]
+
+    def _arrays(self, scenario: str, *methods: str) -> list[list[CaseArrays]]:
+        """Each method's per-seed CaseArrays on the cases every seed of every method ran."""
+        runs = [self._seeds(m, scenario) for m in methods]
+        shared = sorted(set.intersection(*(set(r) for rs in runs for r in rs)))
+        return [[CaseArrays.from_records([r[c] for c in shared]) for r in rs] for rs in runs]
+
+    def _draws(self, sizes: Sequence[int], offset: int = 0) -> list[np.ndarray]:
+        rng = np.random.default_rng(self.seed + 7919 * offset)
+        return [rng.integers(0, k, size=(self.resamples, k)) for k in sizes]
+
+    def _cases(self, n: int, offset: int = 0) -> np.ndarray:
+        return resample_indices(n, self.resamples, self.seed + offset)
+
+    @staticmethod
+    def _mean(arrays: list[CaseArrays], metric: str, cases: np.ndarray | None,
+              seeds: np.ndarray | None) -> np.ndarray | float:
+        if cases is None:
+            return float(np.mean([estimate(c, metric) for c in arrays]))
+        values = np.stack([estimate(c, metric, cases) for c in arrays])  # (K, R)
+        return values[seeds, np.arange(values.shape[1])[:, None]].mean(axis=1)
+
+    def _estimate(self, point: float, replicates: np.ndarray) -> Estimate:
+        lo, hi = percentile(np.asarray(replicates, dtype=float))
+        return Estimate(float(point), lo, hi)
+
+    def value(self, method: str, scenario: str, metric: str) -> float:
+        (arrays,) = self._arrays(scenario, method)
+        return self._mean(arrays, metric, None, None) * _scale(metric)
+
+    def _two(self, a: str, b: str, scenario: str, metric: str, combine, offset: int = 0):
+        """(point, replicates) of combine(mean_a, mean_b) on the shared cases."""
+        xa, xb = self._arrays(scenario, a, b)
+        sa, sb = self._draws([len(xa), len(xb)])
+        idx = self._cases(len(xa[0]), offset)
+        point = combine(self._mean(xa, metric, None, None), self._mean(xb, metric, None, None))
+        boot = combine(self._mean(xa, metric, idx, sa), self._mean(xb, metric, idx, sb))
+        return point, boot
+
+    def diff(self, a: str, b: str, scenario: str, metric: str) -> Estimate:
+        s = _scale(metric)
+        return self._estimate(*self._two(a, b, scenario, metric, lambda x, y: s * (x - y)))
+
+    def mean_diff(self, a: str, b: str, scenarios: Sequence[str], metric: str) -> Estimate:
+        """The mean over `scenarios` of a − b; the seed draws are shared across scenarios (the
+        same trained models), the cases drawn per scenario."""
+        s = _scale(metric)
+        parts = [self._two(a, b, sc, metric, lambda x, y: s * (x - y), k)
+                 for k, sc in enumerate(scenarios)]
+        return self._estimate(np.mean([p for p, _ in parts]),
+                              np.mean([b for _, b in parts], axis=0))
+
+    def reduction(self, a: str, b: str, scenario: str, metric: str) -> Estimate:
+        return self._estimate(*self._two(a, b, scenario, metric,
+                                         lambda x, y: 100.0 * (1.0 - x / y)))
+
+    def step(self, method: str, s1: str, s2: str, metric: str) -> Estimate:
+        """metric(s2) − metric(s1) of one method: the same seed draw, cases drawn apart."""
+        (x1,), (x2,) = self._arrays(s1, method), self._arrays(s2, method)
+        (seeds,) = self._draws([len(x1)])
+        i1, i2 = self._cases(len(x1[0])), self._cases(len(x2[0]), 1)
+        s = _scale(metric)
+        point = s * (self._mean(x2, metric, None, None) - self._mean(x1, metric, None, None))
+        boot = s * (self._mean(x2, metric, i2, seeds) - self._mean(x1, metric, i1, seeds))
+        return self._estimate(point, boot)
+
+    def smooth_diff(self, a: str, b: str, scenario: str, field: str) -> Estimate:
+        """The mean over every (seed of a, seed of b) pair of the per-episode difference a − b
+        of `field` over the cases both reach the goal."""
+        ra, rb = self._seeds(a, scenario), self._seeds(b, scenario)
+        cases = sorted(set.intersection(*(set(r) for r in ra + rb)))
+        sa, sb = self._draws([len(ra), len(rb)])
+        idx = self._cases(len(cases))
+        points = np.empty((len(ra), len(rb)))
+        boots = np.empty((len(ra), len(rb), self.resamples))
+        for i, x in enumerate(ra):
+            for j, y in enumerate(rb):
+                both = np.array([x[c].status == "success" and y[c].status == "success"
+                                 for c in cases], dtype=float)
+                d = np.array([getattr(x[c], field) - getattr(y[c], field) for c in cases]) * both
+                points[i, j] = d.sum() / both.sum() if both.sum() else np.nan
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    boots[i, j] = d[idx].sum(axis=1) / both[idx].sum(axis=1)
+        r = np.arange(self.resamples)
+        boot = boots[sa[:, :, None], sb[:, None, :], r[:, None, None]].mean(axis=(1, 2))
+        return self._estimate(np.nanmean(points), boot)
+
+
 # -- verdict helpers ------------------------------------------------------------------------
 
 @dataclass(frozen=True)
