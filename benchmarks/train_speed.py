@@ -17,7 +17,7 @@ the rest. The full-run estimate is
 where steps_total uses the authors' mean episode length over their whole run (data.txt column 5,
 from ../shared/authors_release/<variant>/<Folder>/train_curve.txt; our measured mean when absent):
 early episodes (collisions at epsilon 0.5) are short, so timing only the first episodes would
-understate acting. The authors' measured wall times (spec §9) are printed beside it.
+understate acting. The authors' measured wall times (reference §14.1) are printed beside it.
 """
 from __future__ import annotations
 
@@ -39,7 +39,7 @@ from herdrl.policies.authors import AUTHORS_MODELS
 from herdrl.sim.config import Scenario
 
 SHARED = Path(__file__).resolve().parent.parent.parent / "shared" / "authors_release"
-# Spec §9: the authors' 10,000-episode single-robot runs (incl. 21 validations) on their CPU
+# Reference §14.1: the authors' 10,000-episode single-robot runs (incl. 21 validations) on their CPU
 # machine; multi-robot wall times are unknown (logs missing).
 AUTHORS_SINGLE_HOURS = {"gat-drl": 3 + 32 / 60, "hor-drl": 4 + 6 / 60, "her-drl": 18 + 47 / 60,
                         "lstm-rl": 7 + 54 / 60, "lm-sarl": 8 + 6 / 60, "st2": 9 + 19 / 60}
@@ -160,7 +160,7 @@ def main() -> None:
         print(f"  full run estimate: {r['est_min']:.0f} min (episode length {mean_steps:.1f} "
               f"steps, {source}): " + ", ".join(f"{k} {v / 60:.1f} min ({100 * v / est:.0f} %)"
                                                 for k, v in parts.items()))
-    print("\nmethod      | ours, full run (est.) | authors' single-robot 10k run (spec §9)")
+    print("\nmethod      | ours, full run (est.) | authors' single-robot 10k run (reference §14.1)")
     for r in rows:
         a = AUTHORS_SINGLE_HOURS.get(r["method"])
         print(f"{r['method']:<11} | {r['est_min']:>14.0f} min | "

@@ -1,5 +1,5 @@
 """The authors' ST2 is stochastic (dropout stays on at test time, unseeded), so its per-case
-reference (spec §10) is one random sample. This script samples our run of the same checkpoint
+reference (reference §14.2) is one random sample. This script samples our run of the same checkpoint
 (`authors` profile, dropout on) with torch seeds 0..K-1 on test cases 0-4 and writes the
 statistics beside the authors' samples.
 
@@ -27,7 +27,7 @@ from herdrl.sim.rollout import run_episodes
 from herdrl.util.provenance import git_revision
 
 ROOT = Path(__file__).resolve().parents[1]
-# the authors' second samples of the same cases (spec §10, "Determinism")
+# the authors' second samples of the same cases (reference §14.2)
 RERUN = {"single": {0: 10.50, 1: 9.50, 2: 8.75}, "multi": {0: 14.25, 1: 10.75}}
 
 

@@ -1,5 +1,5 @@
-"""A deliberately plain, one-environment re-statement of the authors' CrowdSim step (spec §1.4,
-§1.6), written agent by agent in their loop order with scalar Python floats and the real RVO2
+"""A deliberately plain, one-environment re-statement of the authors' CrowdSim step (reference §4,
+§5), written agent by agent in their loop order with scalar Python floats and the real RVO2
 (pyrvo) in a per-agent simulator as CrowdNav builds it. Tests compare `VecCrowdEnv` against it.
 It reuses nothing from herdrl except case placement (tested separately against the spec).
 """

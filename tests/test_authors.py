@@ -14,7 +14,7 @@ from herdrl.policies.checkpoints import (
     save_checkpoint,
 )
 
-SPEC_PARAMS = {  # spec Appendix A "total params"
+SPEC_PARAMS = {  # reference §9.9 "parameters"
     ("single", "GAT_DRL"): 43_821, ("single", "HeR_DRL"): 47_851, ("single", "HoR_DRL"): 39_531,
     ("single", "LSTM_RL"): 86_601, ("single", "SARL"): 96_502, ("single", "st2_3frame"): 466_433,
     ("multi", "GAT_DRL"): 43_885, ("multi", "HeR_DRL"): 71_371, ("multi", "HeR_DRL_nocate"): 71_243,

@@ -1,9 +1,9 @@
 """The authors' released checkpoints in our simulator reproduce their per-case outcomes.
 
 References (tests/data/authors_reference.json) are the outcomes of the authors' released code
-run unmodified, from ../shared/spec/reference_behaviour.md: §10 (test cases 0-4 of all 14
-checkpoints, released config = humans stop at their goal; first 12 actions of cases 0 and 1),
-§7.3 (single LSTM-RL, cases 1-20, the authors' own log) and §1.6 (HeR-DRL with non-stop humans).
+run unmodified (reference §14.2): test cases 0-4 of all 14 checkpoints, released config =
+humans stop at their goal; first 12 actions of cases 0 and 1; single LSTM-RL, cases 1-20, the
+authors' own log; HeR-DRL with non-stop humans (reference §5).
 `authors` profile, the real RVO2 backend.
 """
 import json

@@ -70,7 +70,7 @@ def test_authors_curves_of_the_release(shared_dir):
     assert curves["her-drl"]["episode"].max() == 15000  # 150 rows after the zero row
     assert authors_curves(shared_dir / "authors_release", "single")["her-drl"][
         "episode"].max() == 10000
-    final = curves["her-drl"].iloc[-1]  # spec §6: final multi HeR c1..c5
+    final = curves["her-drl"].iloc[-1]  # reference §10: final multi HeR c1..c5
     assert final["total_reward"] == pytest.approx(1.5725, abs=1e-4)
     assert final["steps"] == pytest.approx(44.23, abs=1e-2)
 

@@ -1,4 +1,4 @@
-"""Metrics on hand-made episodes, with the authors' definitions (spec §7.2)."""
+"""Metrics on hand-made episodes, with the authors' definitions (reference §11)."""
 import numpy as np
 import pytest
 

@@ -18,7 +18,7 @@ from herdrl.models import (
 from herdrl.models.her_drl import HeRDRL
 from herdrl.models.hor_drl import HoRDRL
 
-# spec §5 / Appendix A totals
+# reference §9.9 totals
 SPEC_PARAMS = {
     ("single", "her-drl"): 47_851, ("single", "hor-drl"): 39_531, ("single", "lm-sarl"): 96_502,
     ("single", "lstm-rl"): 86_601, ("single", "st2"): 466_433, ("single", "gat-drl"): 43_821,

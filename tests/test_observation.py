@@ -12,7 +12,7 @@ def test_authors_multi_rows_at_t0_of_test_case_0():
     env = VecCrowdEnv(1, "5H2O")
     rows = current_rows(env.reset([0], phase="test"), ObservationSpec("authors", multi=True))
     assert rows.shape == (1, 7, 14) and rows.dtype == torch.float32
-    # spec §3, checked there against the authors' env (multi SARL run)
+    # reference §14.2, checked against the authors' env (multi SARL run)
     head = [4.0, 4.0, -0.5707964, 0.3, 0.0, 0.0]
     np.testing.assert_allclose(rows[0, :, :6], np.tile(head, (7, 1)), atol=1e-7)
     np.testing.assert_allclose(rows[0, 0, 6:],

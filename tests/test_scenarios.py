@@ -5,7 +5,7 @@ import pytest
 from herdrl.sim.config import EnvConfig, Scenario
 from herdrl.sim.scenarios import case_seed, generate_case
 
-# spec §1.2 (computed there by an independent re-derivation, case 0 checked against the
+# reference §14.2 (from an independent re-derivation, case 0 checked against the
 # authors' env): human starts H0..H4 then other robots O0, O1.
 REFERENCE = {
     ("test", 0): [(1.817673, -3.689622), (3.627272, -1.277360), (3.186422, 2.066907),

@@ -22,7 +22,7 @@ entry, labelled as cached. A request for fewer cases than an entry holds is serv
 entry's first rows (for deterministic policies exactly what a fresh run of those cases gives).
 
 Multi-robot HeR/HoR(-nocate) split their input rows by position into the trained numbers of
-humans and other robots (spec §5.9); the authors' code cannot run them on other counts. Their
+humans and other robots (reference §9.8); the authors' code cannot run them on other counts. Their
 weights do not depend on the counts, though (one GraphConv per edge type, shared by all nodes,
 the same 8 edge types while humans > 1 and other robots > 1), so for another scenario the
 network is rebuilt for that scenario's counts and the same state dict loaded strictly; the

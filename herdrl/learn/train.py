@@ -1,4 +1,4 @@
-"""Value-network DQN training with the paper's schedule (spec §6), top to bottom.
+"""Value-network DQN training with the paper's schedule (reference §10), top to bottom.
 
     python -m herdrl train --policy her-drl --scenario 5H2O --seed 0
 
@@ -17,7 +17,7 @@ Schedule per episode, not per step: episode e (numbered in the order episodes st
 with epsilon(e); every finished episode triggers its 50 updates (in the order episodes finish;
 envs finishing on the same step in env order). So num_envs changes only the ordering.
 
-Inferred choices (the authors released no trainer; spec §6 lists what is unknown):
+Inferred choices (the authors released no trainer; reference §10 lists what is unknown):
 1. TD target r + gamma^(dt v_pref) V_target(s') with gamma = 0.9, dt v_pref = 0.25, and the
    bootstrap masked by (1 - terminal) where terminal = goal or collision. A timeout is *not*
    terminal (the authors store done = False for it). Upstream VNRL does not mask; the issue asks
@@ -39,7 +39,7 @@ Inferred choices (the authors released no trainer; spec §6 lists what is unknow
    (seeds 10..109), greedily, with the training environment settings.
 7. Training cases: episode e of seed k uses case k * 10^6 + e of phase "train" (numpy seed
    100000 + k * 10^6 + e), disjoint from every validation and test seed. The authors trained on
-   the test cases themselves (spec §8.10); we do not.
+   the test cases themselves (reference §1); we do not.
 8. The episode counts: 10,000 single-robot, 15,000 multi-robot (the authors' data.txt lengths).
 9. Frame-stacking models (ST2) store stacks of the last 3 rotated states, padded at the start
    of an episode with its first state (the authors' explorer_st).
@@ -84,7 +84,7 @@ TRAIN_CASES_PER_SEED = 1_000_000
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Everything that defines a run (the paper's / the authors' defaults, spec §6)."""
+    """Everything that defines a run (the paper's / the authors' defaults, reference §10)."""
 
     method: str = "her-drl"
     scenario: str = "5H2O"
@@ -233,7 +233,7 @@ VAL_COLUMNS = ("episode", "success_rate", "collision_rate", "timeout_rate", "nav
 
 
 def authors_log_row(records) -> dict:
-    """The authors' data.txt columns over a window of training episodes (spec §6): mean total
+    """The authors' data.txt columns over a window of training episodes (reference §10): mean total
     reward, mean average return, mean discomfort steps, mean nav time with a collision or timeout
     counted as 30 s, mean step count with a timeout counted as 120 steps."""
     success = np.array([r.status == "success" for r in records])

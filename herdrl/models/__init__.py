@@ -1,7 +1,7 @@
-"""Value networks V: rotated rows (B, N, D) -> (B,), one module per method (spec §5).
+"""Value networks V: rotated rows (B, N, D) -> (B,), one module per method (reference §9).
 
 Rows are the agents in order humans, then other robots; each row is the rotated joint state of
-spec §3 (columns 0..5 the robot's self part, the rest the agent's). D = 13 single-robot,
+reference §8.2 (columns 0..5 the robot's self part, the rest the agent's). D = 13 single-robot,
 14 multi-robot (category flag last), 13 for the multi *-nocate* ablations. ST2 takes three
 stacked frames (B, 3, N, D).
 

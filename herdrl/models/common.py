@@ -4,7 +4,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-SELF_DIM = 6  # the robot's own part of every rotated row (spec §3)
+SELF_DIM = 6  # the robot's own part of every rotated row (reference §8.2)
 
 
 def mlp(in_dim: int, dims: list[int], last_relu: bool = False) -> nn.Sequential:

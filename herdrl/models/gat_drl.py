@@ -1,4 +1,4 @@
-"""GAT-DRL: the authors' `sg_dq3n` graph-attention value network (spec §5.6).
+"""GAT-DRL: the authors' `sg_dq3n` graph-attention value network (reference §9.6).
 
 x_r = w_r(s), x_k = w_h(a_k); X = [x_r; x_1..x_N] (n = 1+N nodes). Two attention layers
 without feature transform or activation: A_ij = w_a([X_i; X_j]), w_a = Linear(64, 64), ReLU,

@@ -136,7 +136,7 @@ class DenseRelationalConv(nn.Module):
 class RelationalValueNet(nn.Module):
     """Embeddings -> two GraphConv layers (ReLU after each) -> value head, on the robot node.
 
-    Shared body of HeR-DRL and HoR-DRL (spec §5.1-5.3). Subclasses say which graph to use.
+    Shared body of HeR-DRL and HoR-DRL (reference §9.1-§9.3). Subclasses say which graph to use.
     single: x_r = w_r(s), x_k = w_h(a_k) for every row (all rows are humans).
     multi:  x_r = w_r(s), x_k = w_h(a_k) for rows k < H, x_k = w_o(a_k) for rows k >= H
             (a positional split: rows must be H humans, then O other robots).

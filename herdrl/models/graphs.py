@@ -64,9 +64,9 @@ EDGE_TYPE_BY_NAME: dict[str, EdgeType] = {e.name: e for e in EDGE_TYPES}
 def her_edge_types(variant: str, humans: int, other_robots: int) -> tuple[EdgeType, ...]:
     """The edge types the authors' HeR-DRL builds (hence the GraphConvs its checkpoint holds).
 
-    single: robot and human node types only; HCRI both ways and HHI, always (spec §5.2).
+    single: robot and human node types only; HCRI both ways and HHI, always (reference §9.2).
     multi: all six cross-type edge types; HHI only if humans > 1, ORORI only if other_robots > 1
-    (spec §5.1). An edge type with no edges still has its GraphConv (root and bias terms act).
+    (reference §9.1). An edge type with no edges still has its GraphConv (root and bias terms act).
     """
     if variant == "single":
         return tuple(e for e in EDGE_TYPES if OTHER_ROBOT not in (e.src, e.dst))

@@ -1,4 +1,4 @@
-"""HeR-DRL: heterogeneous relational value network (spec §5.1 multi, §5.2 single).
+"""HeR-DRL: heterogeneous relational value network (reference §9.1 multi, §9.2 single).
 
 Node types: center robot, human, other robot (multi only). Edge types per `herdrl.models.graphs`:
 multi has up to 8 (HCRI, CRORI, HORI both ways; HHI; ORORI), single has 3 (HCRI both ways,

@@ -1,4 +1,4 @@
-"""HoR-DRL: homogeneous relational value network (spec §5.3).
+"""HoR-DRL: homogeneous relational value network (reference §9.3).
 
 Same embeddings, layers and head as HeR-DRL, but one GraphConv (shared by all node pairs) on
 the complete directed graph without self loops over the robot and all agents.

@@ -1,4 +1,4 @@
-"""LM-SARL: the authors' SARL (socially attentive RL; spec §5.4), with the global state.
+"""LM-SARL: the authors' SARL (socially attentive RL; reference §9.4), with the global state.
 
 e_k = mlp1(row_k) (D -> 150 -> 100, ReLU), f_k = mlp2(e_k) (100 -> 100 -> 50),
 m = mean_k e_k, w = softmax_k(attention([e_k; m])) (200 -> 100 -> 100 -> 1),

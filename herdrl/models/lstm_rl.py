@@ -1,4 +1,4 @@
-"""LSTM-RL (spec §5.5): an LSTM over the agents' rows, in observation order (no sorting).
+"""LSTM-RL (reference §9.5): an LSTM over the agents' rows, in observation order (no sorting).
 
 single (the authors' ValueNetwork2, with the interaction module):
     g_k = mlp1(row_k) (13 -> 150 -> 100 -> 100 -> 50), h_N = LSTM(50 -> 50)(g_1..g_N)

@@ -1,4 +1,4 @@
-"""ST2: the authors' spatial-temporal transformer over 3 stacked frames (spec §5.7).
+"""ST2: the authors' spatial-temporal transformer over 3 stacked frames (reference §9.7).
 
 Input (B, T=3, N, D): frames [o_{t-1}, o_t, lookahead], each N rotated rows.
 embedding Linear(D, 128) + Dropout -> spatial block over the N agents of each frame ->

@@ -1,4 +1,4 @@
-"""Load the authors' released state dicts (`best_val.pth`, spec Appendix A) into our models.
+"""Load the authors' released state dicts (`best_val.pth`, reference §9.9) into our models.
 
 Most networks keep the authors' parameter names. Two differ:
 - HeR-DRL / HoR-DRL stack the per-edge-type GraphConv weights: the authors'

@@ -1,4 +1,4 @@
-"""Robot-centric, rotated joint states: the value networks' input (spec §3).
+"""Robot-centric, rotated joint states: the value networks' input (reference §8).
 
 One row per observed agent k (humans first, then other robots): the robot's full state joined
 with agent k's observable state, rotated so that x points from the robot to its goal. The
@@ -54,12 +54,12 @@ class ObservationSpec:
 
     @property
     def shifted_columns(self) -> bool:
-        """The authors' multi-robot column-shift bug (spec §3)."""
+        """The authors' multi-robot column-shift bug (reference §8.3)."""
         return self.profile == "authors" and self.multi
 
     @property
     def propagated_lookahead(self) -> bool:
-        """Does the lookahead show the agents' ORCA-propagated next states (spec §1.4 item 9)?"""
+        """Does the lookahead show the agents' ORCA-propagated next states (reference §7)?"""
         return not (self.profile == "authors" and self.multi)
 
 

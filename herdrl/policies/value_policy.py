@@ -1,4 +1,4 @@
-"""Greedy one-step-lookahead action selection with a state-value network (spec §4.2).
+"""Greedy one-step-lookahead action selection with a state-value network (reference §7).
 
 For every environment and every candidate action a at once:
     Q_a = r_env(s, a) + gamma^(dt * v_pref) * V(s'_a)
@@ -32,7 +32,7 @@ class ValuePolicy:
         self.model = model
         self.spec = spec
         self.name = name
-        self.discount = gamma ** (dt * 1.0)  # v_pref = 1 for the robot (spec §1.1)
+        self.discount = gamma ** (dt * 1.0)  # v_pref = 1 for the robot (reference §2.1)
         self.epsilon = float(epsilon)
         self.rng = rng or np.random.default_rng(0)
         self.last_values: torch.Tensor | None = None  # (E, A) action values of the last call
@@ -66,7 +66,7 @@ class ValuePolicy:
 
 
 class FrameStackValuePolicy(ValuePolicy):
-    """ValuePolicy for 3-frame models (ST2, spec §5.7): the network sees, per action,
+    """ValuePolicy for 3-frame models (ST2, reference §9.7): the network sees, per action,
     [rows(s_robot,t + o_{t-1}), rows(s_robot,t + o_t), rows(s'_robot(a) + o'(a))], the two history
     frames paired with the current robot state and shared by all actions; at an episode's
     start o_{t-1} = o_t. The model takes (B, 3, N, D)."""
@@ -112,7 +112,7 @@ def policy_from_checkpoint(path, profile: str | None = None) -> tuple[ValuePolic
     spec = ObservationSpec(profile or meta.get("profile", "paper"),
                            multi=(meta["variant"] == "multi"),
                            category=not meta["method"].endswith("-nocate"))
-    # The authors never call eval(): their ST2 keeps dropout on at test time (spec §5.7). No other
+    # The authors never call eval(): their ST2 keeps dropout on at test time (reference §9.7). No other
     # model has dropout or batch norm, so the mode matters for ST2 only.
     model.train(meta["method"] == "st2" and spec.profile == "authors")
     cls = FrameStackValuePolicy if meta["method"] == "st2" else ValuePolicy

@@ -1,4 +1,4 @@
-"""Learning curves: our training logs beside the authors' `data.txt` (spec §6).
+"""Learning curves: our training logs beside the authors' `data.txt` (reference §10).
 
 The authors' file (copied as `<authors_dir>/<single|multi>/<Folder>/train_curve.txt`) has one
 whitespace-separated row per 100 training episodes, columns c1..c5 = mean total reward, mean

@@ -1,4 +1,4 @@
-"""The robot's discrete action set (one home for it; spec §4.1).
+"""The robot's discrete action set (one home for it; reference §6).
 
 The authors' released code uses 81 unicycle actions: index 0 = stop, then for speed index j
 (outer) and rotation index i (inner) the action 1 + 16 j + i = (speed s_j, rotation r_i) with

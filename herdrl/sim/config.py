@@ -1,6 +1,6 @@
 """Typed configuration with the paper's / authors' defaults, and scenario strings.
 
-Every constant the simulator uses lives here (spec §1.1, §1.4, §2). Values are the authors'
+Every constant the simulator uses lives here (reference §2.1, §3, §4). Values are the authors'
 released configuration unless a field's comment says otherwise.
 """
 from __future__ import annotations
@@ -12,7 +12,7 @@ from typing import Literal
 HumansAfterGoal = Literal["new-goal", "stop"]
 HUMANS_AFTER_GOAL_CHOICES: tuple[str, ...] = ("new-goal", "stop")
 
-# Base seeds of the authors' benchmark (spec §1.2): case c of a phase uses seed base + c.
+# Base seeds of the authors' benchmark (reference §1): case c of a phase uses seed base + c.
 TEST_SEED_BASE = 2100  # test case c -> np.random.seed(2100 + c), c in [0, 1000)
 VAL_SEED_BASE = 10  # validation case c -> np.random.seed(10 + c), c in [0, 1000)
 CASE_CAPACITY = {"test": 1000, "val": 1000}
@@ -25,19 +25,19 @@ TRAIN_CASE_CAPACITY = 2**32 - 1 - TRAIN_SEED_BASE
 
 @dataclass(frozen=True)
 class RewardConfig:
-    """Reward of spec §1.4 item 7:
+    """Reward of reference §4.4:
     terminal + goal_factor * progress + discomfort_factor * safety."""
 
     success: float = 0.25
     collision: float = -0.25
     goal_factor: float = 0.2
     discomfort_factor: float = 1.0
-    discomfort_dist: float = 0.2  # also the placement spacing of spec §1.2
+    discomfort_dist: float = 0.2  # also the placement spacing of reference §1
 
 
 @dataclass(frozen=True)
 class EnvConfig:
-    """Simulator constants (spec §1.1). Radii, speeds and lengths in m, m/s, s."""
+    """Simulator constants (reference §2.1). Radii, speeds and lengths in m, m/s, s."""
 
     dt: float = 0.25
     time_limit: float = 30.0
@@ -52,11 +52,11 @@ class EnvConfig:
     human_v_pref: float = 1.0
     other_robot_radius: float = 0.3
     other_robot_v_pref: float = 1.0
-    # What a human does once at its goal: "new-goal" = the authors' non-stop rule (spec §1.6),
+    # What a human does once at its goal: "new-goal" = the authors' non-stop rule (reference §5),
     # with which the paper's numbers were most likely produced; "stop" = the released config
     # (the human hovers at its goal).
     humans_after_goal: HumansAfterGoal = "new-goal"
-    # ORCA (spec §2): every agent is inflated by this margin inside RVO2.
+    # ORCA (reference §3): every agent is inflated by this margin inside RVO2.
     orca_radius_margin: float = 0.01
     orca_neighbor_dist: float = 10.0
     orca_max_neighbors: int = 10

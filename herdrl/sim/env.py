@@ -1,7 +1,7 @@
-"""Vectorised CrowdNav-style circle-crossing environment (spec §1).
+"""Vectorised CrowdNav-style circle-crossing environment (reference §1-§5).
 
 `VecCrowdEnv` holds `num_envs` environments as arrays shaped (num_envs, num_agents, ...), agent
-order robot (index 0), humans, other robots. Per step (spec §1.4):
+order robot (index 0), humans, other robots. Per step (reference §4):
 
 1. one U[0,1) draw from each environment's private RandomState (the authors' policy draws once
    per decision from the shared global stream; keeping it keeps the non-stop goal draws aligned);
@@ -10,7 +10,7 @@ order robot (index 0), humans, other robots. Per step (spec §1.4):
 3. collision / discomfort / goal / timeout and the reward (`herdrl.sim.reward.evaluate_step`);
 4. the robot moves (unicycle: theta <- (theta + r) mod 2 pi, then v along theta), humans and
    other robots move holonomically; in "new-goal" mode humans that reached their goal twice get
-   a new one (spec §1.6).
+   a new one (reference §5).
 
 `lookahead()` gives the outcome of every candidate action of every environment without a step:
 the agents' ORCA actions do not depend on the robot's candidate (nobody sees the robot's next
@@ -35,7 +35,7 @@ from herdrl.sim.scenarios import (
 
 
 def orca_params(cfg: EnvConfig) -> orca.OrcaParams:
-    """The ORCA parameters of every agent (spec §2)."""
+    """The ORCA parameters of every agent (reference §3)."""
     return orca.OrcaParams(time_step=cfg.dt, neighbor_dist=cfg.orca_neighbor_dist,
                            max_neighbors=cfg.orca_max_neighbors,
                            time_horizon=cfg.orca_time_horizon)
@@ -51,7 +51,7 @@ def preferred_velocity(to_goal: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class JointState:
-    """What a policy observes (full observability, spec §1.3). Copies, never views.
+    """What a policy observes (full observability, reference §2.2). Copies, never views.
 
     robot_*: (E, 2) or (E,); agent_pos / agent_vel (E, M, 2) with M = humans + other robots in
     that order; agent_radius (M,); agent_category (M,) 1 = human, 0 = other robot.
@@ -157,7 +157,7 @@ class VecCrowdEnv:
 
     # ------------------------------------------------------------------ setup
     def _visibility(self) -> np.ndarray:
-        """(N, N) bool, row i = agents that agent i's ORCA takes into account (spec §1.3)."""
+        """(N, N) bool, row i = agents that agent i's ORCA takes into account (reference §2.2)."""
         N, H = self.num_agents, self.scenario.humans
         vis = np.ones((N, N), dtype=bool)
         humans = slice(1, 1 + H)
@@ -321,7 +321,7 @@ class VecCrowdEnv:
         return result
 
     def _renew_goals(self, active: np.ndarray) -> None:
-        """Non-stop humans (spec §1.6): a human whose centre has been within its radius of its
+        """Non-stop humans (reference §5): a human whose centre has been within its radius of its
         goal on two steps gets a new goal, velocity 0, and its counter restarts."""
         H = self.scenario.humans
         humans = slice(1, 1 + H)

@@ -1,4 +1,4 @@
-"""Per-episode records and the paper's aggregate metrics (spec §7.2), plus our extra metrics.
+"""Per-episode records and the paper's aggregate metrics (reference §11), plus our extra metrics.
 
 `EpisodeRecorder` accumulates step results of a `VecCrowdEnv` without per-environment Python
 loops and emits one `EpisodeRecord` per finished episode. `summarize` aggregates records exactly
@@ -159,7 +159,7 @@ class EpisodeRecorder:
 
 
 def summarize(records: list[EpisodeRecord], config: EnvConfig | None = None) -> dict:
-    """Aggregate metrics of spec §7.2 (keys named as in the paper's tables) plus extras."""
+    """Aggregate metrics of reference §11 (keys named as in the paper's tables) plus extras."""
     cfg = config or EnvConfig()
     if not records:
         raise ValueError("summarize needs at least one episode record")

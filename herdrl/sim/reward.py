@@ -1,6 +1,6 @@
 """Collision, discomfort, goal, timeout and reward of one step: the one home of these rules.
 
-Spec §1.4. For every environment and every candidate robot velocity at once:
+Reference §4. For every environment and every candidate robot velocity at once:
 
 1. each agent k moves with its ORCA velocity a_k and the robot with candidate velocity u; in the
    robot's frame agent k travels the segment p_k -> p_k + (a_k - u) dt, and its clearance is

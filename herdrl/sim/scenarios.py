@@ -1,6 +1,6 @@
 """Test, validation and training cases, generated exactly as the authors' benchmark does.
 
-Spec §1.2: case c of a phase re-seeds the legacy MT19937 stream with `base + c` and then places,
+Reference §1: case c of a phase re-seeds the legacy MT19937 stream with `base + c` and then places,
 in order, every human (circle crossing; humans with index >= 5 use the square rule when there are
 more than 5) and then every other robot (circle crossing), by rejection sampling. We use a private
 `numpy.random.RandomState` per case instead of the global RNG; the environment keeps consuming the
@@ -109,7 +109,7 @@ class _Placer:
             f"of radius {self.cfg.circle_radius} m, so use fewer agents")
 
     def circle(self, radius: float, v_pref: float, what: str) -> tuple[float, float]:
-        """Circle crossing: start on the circle plus noise, goal = -start (spec §1.2)."""
+        """Circle crossing: start on the circle plus noise, goal = -start (reference §1)."""
         rng, cfg = self.rng, self.cfg
         for _ in range(cfg.max_placement_draws):
             angle = rng.random_sample() * np.pi * 2
@@ -181,7 +181,7 @@ def generate_case(scenario: Scenario | str, seed: int, cfg: EnvConfig | None = N
 
 def regenerate_goal(rng: np.random.RandomState, cfg: EnvConfig, square: bool, radius: float,
                     goals: np.ndarray, radii: np.ndarray) -> tuple[float, float]:
-    """Non-stop rule (spec §1.6): draw a new goal for a human that reached its goal twice.
+    """Non-stop rule (reference §5): draw a new goal for a human that reached its goal twice.
 
     goals (N, 2) / radii (N,): the robot and all humans (the human itself with its old goal),
     which the new goal must clear by radius + radii + discomfort_dist. Unlike placement this
