@@ -53,11 +53,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from herdrl.policies import registry
+from herdrl.policies.profiles import PROFILES
 from herdrl.sim.config import HUMANS_AFTER_GOAL_CHOICES, Scenario
 from herdrl.util.atomic import FolderBusy, folder_locked, lock_folder
 
 ROOT = registry.ROOT
-PROFILES = ("paper", "authors")
 TABLE2_SCENARIOS = ("5H3O", "5H4O", "5H5O", "6H2O", "7H2O", "8H2O")
 AUTHORS_PROFILE_FOLDER = "authors-profile"
 CLUSTERS = ("auto", "local", "slurm", "debug")

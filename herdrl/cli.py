@@ -18,10 +18,9 @@ import tempfile
 from dataclasses import replace
 from pathlib import Path
 
+from herdrl.policies.profiles import PROFILES
 from herdrl.sim.config import HUMANS_AFTER_GOAL_CHOICES, EnvConfig, Scenario
 from herdrl.sim.scenarios import _CAPACITY, PHASES, case_seed, generate_case
-
-PROFILES = ("authors", "paper")
 
 POLICIES = ("orca",)
 
@@ -344,6 +343,7 @@ def _make_policy(args, cfg):
                 {"safety_space": args.safety_space})
     import torch
 
+    from herdrl.models import POSITIONAL
     from herdrl.policies.value_policy import policy_from_checkpoint
 
     torch.set_num_threads(1)  # fastest on the 2-core project machines
@@ -354,7 +354,7 @@ def _make_policy(args, cfg):
         raise _arg_error("--checkpoint", str(exc)) from None
     trained = Scenario(meta["humans"], meta["other_robots"])
     args.scenario = args.scenario or trained
-    if meta["method"] in ("her-drl", "her-drl-nocate", "hor-drl", "hor-drl-nocate") and \
+    if meta["method"] in POSITIONAL and \
             meta["variant"] == "multi" and args.scenario != trained:
         raise ValueError(f"{meta['method']} splits its input rows by position into "
                          f"{trained.humans} humans and {trained.other_robots} other robots; "

@@ -41,6 +41,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from unittest import mock
 
+from herdrl.models import POSITIONAL
 from herdrl.policies import registry
 from herdrl.policies.checkpoints import HASH_SCHEME
 from herdrl.policies.registry import ROOT, CheckpointRef
@@ -52,7 +53,7 @@ DEFAULT_CACHE_DIR = ROOT / "data" / "results" / "cache"
 LOCAL_CACHE_DIR = ROOT / "results" / "cache"  # exploratory runs (git-ignored)
 INDEX_NAME = "index.json"
 MIGRATE_COMMAND = "python scripts/migrate_cache_keys.py"
-POSITIONAL_MULTI = ("her-drl", "her-drl-nocate", "hor-drl", "hor-drl-nocate")
+POSITIONAL_MULTI = POSITIONAL  # the multi models load_policy rebuilds for a scenario's counts
 NUM_ENVS = 100  # the environments the committed results were run with
 
 

@@ -11,9 +11,10 @@ from __future__ import annotations
 
 from torch import nn
 
+from herdrl.sim.variants import VARIANTS
+
 METHODS: tuple[str, ...] = ("her-drl", "her-drl-nocate", "hor-drl", "hor-drl-nocate",
                             "lm-sarl", "lstm-rl", "st2", "gat-drl")
-VARIANTS: tuple[str, ...] = ("single", "multi")
 MULTI_ONLY: tuple[str, ...] = ("her-drl-nocate", "hor-drl-nocate")
 # Methods whose multi variant splits rows positionally into humans then other robots.
 POSITIONAL: tuple[str, ...] = ("her-drl", "her-drl-nocate", "hor-drl", "hor-drl-nocate")

@@ -25,10 +25,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from herdrl.policies.profiles import PROFILES
 from herdrl.sim.env import JointState, Lookahead
-
-PROFILES = ("authors", "paper")
-SELF_STATE_DIM = 6
 
 
 @dataclass(frozen=True)

@@ -15,11 +15,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from herdrl.policies.authors import AUTHORS_MODELS
+from herdrl.sim.variants import TRAIN_SCENARIO
 from herdrl.util.paths import ROOT  # noqa: E402  (the project root)
 
 RUNS_DIR = ROOT / "data" / "runs"
 AUTHORS_DIR = ROOT / "data" / "checkpoints" / "authors"
-TRAIN_SCENARIO = {"single": "5H", "multi": "5H2O"}
 SOURCES = ("ours", "authors")
 SOURCE_LABELS = {"ours": "ours", "authors": "authors' release"}
 

@@ -35,6 +35,7 @@ import pandas as pd
 from herdrl.policies.authors import AUTHORS_MODELS
 from herdrl.repro.figure_files import previous_table, relative, save_outputs
 from herdrl.sim.config import Scenario
+from herdrl.sim.variants import TRAIN_SCENARIO
 from herdrl.util.atomic import atomic_write_text
 from herdrl.util.paths import ROOT
 
@@ -53,7 +54,6 @@ METHOD_ORDER = ("her-drl", "her-drl-nocate", "hor-drl", "hor-drl-nocate", "lm-sa
                 "st2", "gat-drl")
 METHOD_COLOURS = dict(zip(METHOD_ORDER, ("tab:red", "tab:orange", "tab:blue", "tab:cyan",
                                          "tab:green", "tab:purple", "tab:brown", "tab:pink")))
-VARIANT_SCENARIO = {"single": "5H", "multi": "5H2O"}
 
 
 def method_colour(method: str) -> str:
@@ -212,7 +212,7 @@ class Run:
 
     @property
     def label(self) -> str:
-        where = "" if VARIANT_SCENARIO[self.variant] == self.scenario else f", {self.scenario}"
+        where = "" if TRAIN_SCENARIO[self.variant] == self.scenario else f", {self.scenario}"
         return f"ours {self.method} seed {self.seed}{where}"
 
 
@@ -334,7 +334,7 @@ def plot_training_curves(variant: str, runs: list[Run], authors: dict[str, pd.Da
     if handles:
         fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 6), fontsize=8,
                    frameon=False)
-    scenario = VARIANT_SCENARIO[variant]
+    scenario = TRAIN_SCENARIO[variant]
     what = (f"{len(runs)} run{'s' if len(runs) > 1 else ''} of ours" if runs
             else "no run of ours yet")
     smoothing = f", rolling mean over {smooth} rows" if smooth > 1 else ""

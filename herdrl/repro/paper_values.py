@@ -22,6 +22,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from herdrl.sim.variants import TRAIN_SCENARIO
+
 METRICS: tuple[str, ...] = ("success_rate", "collision_rate", "nav_time", "danger_frequency",
                             "min_dist_in_danger")
 # metric -> (column label, unit, "max" or "min" is best, factor from our fractions to the
@@ -53,7 +55,7 @@ TABLE_I_METHODS: dict[str, tuple[str, ...]] = {
     "multi": ("lstm-rl", "lm-sarl", "st2", "hor-drl-nocate", "hor-drl", "her-drl-nocate",
               "her-drl", "gat-drl"),
 }
-TABLE_I_SCENARIOS: dict[str, str] = {"single": "5H", "multi": "5H2O"}
+TABLE_I_SCENARIOS: dict[str, str] = TRAIN_SCENARIO  # each variant on its training scenario
 TABLE_II_METHODS: tuple[str, ...] = ("lstm-rl", "lm-sarl", "st2", "hor-drl-nocate", "hor-drl",
                                      "her-drl-nocate", "her-drl")
 TABLE_II_SCENARIOS: tuple[str, ...] = ("5H3O", "5H4O", "5H5O", "6H2O", "7H2O", "8H2O")
