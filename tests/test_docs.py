@@ -17,8 +17,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "reference_behaviour.md"
-CITING_DIRS = ("herdrl", "tests", "benchmarks", "scripts", "notebooks")
-CITING_SUFFIXES = (".py", ".ipynb")
+CITING_DIRS = ("herdrl", "tests", "benchmarks", "scripts", "notebooks", "docs")
+CITING_SUFFIXES = (".py", ".ipynb", ".md")
 HEADING = re.compile(r"^#{2,3} (\d+(?:\.\d+)?) \S", re.MULTILINE)
 SECTION_SIGN = re.compile(r"§(\d+(?:\.\d+)*)")
 OLD_CITATION = re.compile(r"\bspec\s+(?:§|appendix)", re.IGNORECASE)
