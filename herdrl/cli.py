@@ -343,28 +343,22 @@ def _make_policy(args, cfg):
                 {"safety_space": args.safety_space})
     import torch
 
-    from herdrl.models import POSITIONAL
-    from herdrl.policies.value_policy import policy_from_checkpoint
+    from herdrl.policies.loader import CannotRun, load_policy
 
     torch.set_num_threads(1)  # fastest on the 2-core project machines
     torch.manual_seed(args.torch_seed)
-    try:
-        policy, meta = policy_from_checkpoint(args.checkpoint, args.profile)
-    except (ValueError, FileNotFoundError) as exc:
+    try:  # --scenario None: the one it was trained on
+        loaded = load_policy(args.checkpoint, args.scenario, args.profile)
+    except CannotRun:
+        raise
+    except (ValueError, FileNotFoundError) as exc:  # an unreadable file
         raise _arg_error("--checkpoint", str(exc)) from None
-    trained = Scenario(meta["humans"], meta["other_robots"])
-    args.scenario = args.scenario or trained
-    if meta["method"] in POSITIONAL and \
-            meta["variant"] == "multi" and args.scenario != trained:
-        raise ValueError(f"{meta['method']} splits its input rows by position into "
-                         f"{trained.humans} humans and {trained.other_robots} other robots; "
-                         f"it cannot run scenario '{args.scenario}'")
-    if (meta["variant"] == "multi") != args.scenario.multi_robot:
-        raise ValueError(f"checkpoint {args.checkpoint} is a {meta['variant']}-robot model; "
-                         f"scenario '{args.scenario}' is not")
+    args.scenario = loaded.scenario
+    policy, meta = loaded.policy, loaded.meta
     return policy, {"checkpoint": str(args.checkpoint), "method": meta["method"],
                     "variant": meta["variant"], "profile": policy.spec.profile,
-                    "checkpoint_source": meta.get("source"), "torch_seed": args.torch_seed}
+                    "checkpoint_source": meta.get("source"), "torch_seed": args.torch_seed,
+                    "trained_on": str(loaded.trained_on), "rebuilt_for": loaded.rebuilt_for}
 
 
 def cmd_import_authors(args) -> int:

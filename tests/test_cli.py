@@ -93,10 +93,16 @@ def test_import_authors_then_evaluate_checkpoint(shared_dir, tmp_path):
     meta = json.loads(out.with_suffix(".json").read_text())
     assert meta["method"] == "her-drl" and meta["profile"] == "authors"
     assert meta["scenario"] == "5H2O"
-    # a positional multi-robot model cannot run another agent count
+    # a positional multi-robot model is rebuilt for other counts where its weights fit them
+    six = tmp_path / "six.csv"
     code, _, stderr = run_cli("evaluate", "--checkpoint", str(tmp_path / "ck/multi/HeR_DRL.pt"),
-                              "--scenario", "6H2O", "--cases", "2")
-    assert code == 2 and "cannot run scenario '6H2O'" in stderr
+                              "--scenario", "6H2O", "--cases", "2", "--out", str(six))
+    assert code == 0, stderr
+    meta = json.loads(six.with_suffix(".json").read_text())
+    assert (meta["scenario"], meta["trained_on"], meta["rebuilt_for"]) == ("6H2O", "5H2O", "6H2O")
+    code, _, stderr = run_cli("evaluate", "--checkpoint", str(tmp_path / "ck/multi/HeR_DRL.pt"),
+                              "--scenario", "5H1O", "--cases", "2")
+    assert code == 2 and "cannot run scenario '5H1O'" in stderr  # no ORORI edge type
 
 
 EVAL = ["evaluate", "--policy", "orca", "--scenario", "5H", "--cases", "2", "--num-envs", "1",

@@ -147,12 +147,12 @@ def test_replay_is_drawn_y_up(tmp_path):
 
 @needs_her
 def test_her_drl_and_orca_side_by_side(tmp_path):
-    from herdrl.policies.value_policy import policy_from_checkpoint
+    from herdrl.policies.loader import load_policy
 
     torch.set_num_threads(1)
     cfg = replace(EnvConfig(), humans_after_goal="new-goal")
     scenario, case = Scenario(5, 2), 3
-    her, _ = policy_from_checkpoint(HER_MULTI)
+    her = load_policy(HER_MULTI).policy
     out = tmp_path / "both.rrd"
     episodes = record_episodes([("her-drl", her), ("orca", OrcaRobotPolicy(cfg))], scenario,
                                case, out, config=cfg)
@@ -198,8 +198,10 @@ def test_bad_input_gives_specific_error(capsys, tmp_path, args, message):
 @pytest.mark.parametrize("checkpoint,scenario,message", [
     ("multi/HeR_DRL.pt", "5H", "is a multi-robot model; scenario '5H' has no other robots"),
     ("single/HeR_DRL.pt", "5H2O", "is a single-robot model; scenario '5H2O' has other robots"),
-    ("multi/HeR_DRL.pt", "6H2O", "into 5 humans and 2 other robots; it cannot run scenario '6H2O'"),
-    ("multi/HoR_DRL_nocate.pt", "5H1O", "cannot run scenario '5H1O'"),
+    # one other robot / one human: no ORORI / HHI edge type, so HeR-DRL's weights do not fit
+    ("multi/HeR_DRL.pt", "5H1O", ("trained on 5H2O do not fit 5H1O, so it cannot run "
+                                  "scenario '5H1O' (size mismatch for ")),
+    ("multi/HeR_DRL_nocate.pt", "1H2O", "cannot run scenario '1H2O'"),
 ])
 def test_checkpoint_scenario_mismatch(capsys, tmp_path, checkpoint, scenario, message):
     path = AUTHORS / checkpoint
@@ -210,10 +212,31 @@ def test_checkpoint_scenario_mismatch(capsys, tmp_path, checkpoint, scenario, me
                              "--out", str(out)])
     assert message in err and not out.exists()
     # the same model through the registry (--policy) is refused the same way
-    if checkpoint == "multi/HeR_DRL.pt" and scenario == "6H2O":
+    if checkpoint == "multi/HeR_DRL.pt" and scenario == "5H1O":
         err = _run_main(capsys, ["record", "--policy", "her-drl", "--scenario", scenario,
                                  "--out", str(out)])
         assert message in err
+
+
+@needs_her
+def test_a_positional_model_is_rebuilt_for_other_counts(capsys, tmp_path):
+    """HeR-DRL trained on 5H2O replays 6H2O as Table II evaluates it: the same weights in a
+    model rebuilt for 6 humans (herdrl.policies.loader), the episode run_episodes gives."""
+    from herdrl.policies.loader import load_policy
+
+    torch.set_num_threads(1)
+    out = tmp_path / "six.rrd"
+    assert main(["record", "--checkpoint", str(HER_MULTI), "--scenario", "6H2O", "--case", "2",
+                 "--out", str(out)]) == 0
+    assert "/her-drl (" in capsys.readouterr().out
+    loaded = load_policy(HER_MULTI, "6H2O")
+    assert loaded.rebuilt_for == "6H2O" and loaded.policy.model.humans == 6
+    [reference] = run_episodes(loaded.policy, "6H2O", [2], config=EnvConfig(), num_envs=1,
+                               progress=False)  # the CLI's default settings
+    rows, _, _ = read_rrd(out)
+    status = rows["/her-drl/status"][0]["TextLog:text"][0]
+    assert status.startswith(f"{reference.status} after {reference.steps} steps")
+    assert steps_of(rows, "/her-drl/humans") == list(range(reference.steps + 1))
 
 
 def test_missing_registry_checkpoint_is_one_line(capsys, tmp_path, monkeypatch):

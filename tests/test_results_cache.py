@@ -93,18 +93,14 @@ def test_missing_checkpoint_names_the_command(dirs):
 
 
 def test_positional_models_rebuilt_for_other_counts(dirs):
+    """The cache evaluates through herdrl.policies.loader (tests/test_loader.py has the rule):
+    a rebuilt model's entry records both scenarios; one that cannot run is a ValueError."""
     _, runs = dirs
     path = _save_ours(runs)
-    policy, _, rebuilt = rc.load_policy(path, "6H3O")
-    assert rebuilt == "6H3O" and policy.model.humans == 6 and policy.model.other_robots == 3
-    assert policy.model(torch.zeros(2, 9, 14)).shape == (2,)
-    ref = policy.model.state_dict()
-    original = torch.load(path, weights_only=True)["state_dict"]
-    assert all(torch.equal(ref[k], original[k]) for k in original)
     with pytest.raises(ValueError, match="do not fit 5H1O"):
-        rc.load_policy(path, "5H1O")  # one other robot: no ORORI edge type
+        rc.lookup(path, "5H1O", cases=2)  # one other robot: no ORORI edge type
     with pytest.raises(ValueError, match="multi-robot model"):
-        rc.load_policy(path, "5H")
+        rc.lookup(path, "5H", cases=2)
     result = rc.lookup(path, "5H3O", cases=2)
     assert result.meta["rebuilt_for"] == "5H3O" and result.meta["trained_on"] == "5H2O"
 

@@ -152,9 +152,9 @@ def test_a_run_follows_the_schedule(tmp_path):
     assert config["train"]["episodes"] == 16 and config["profile"] == "paper"
     assert "git" in config and "torch" in config["versions"]
     # best.pt is an ordinary herdrl checkpoint the evaluator can load
-    from herdrl.policies.value_policy import policy_from_checkpoint
+    from herdrl.policies.loader import load_policy
 
-    _, meta = policy_from_checkpoint(tmp_path / "best.pt")
+    meta = load_policy(tmp_path / "best.pt").meta
     assert (meta["method"], meta["humans"], meta["other_robots"]) == ("her-drl", 3, 1)
 
 

@@ -14,7 +14,7 @@ from herdrl.policies.orca_robot import OrcaRobotPolicy
 from herdrl.repro import trajectories as tr
 from herdrl.repro.trajectories import (
     Trajectory,
-    load_policy,
+    method_policy,
     plot_trajectory,
     plot_unavailable,
     rollout_trajectory,
@@ -48,7 +48,7 @@ def test_rollout_equals_run_episodes(scenario, case, humans_after_goal):
 def test_rollout_equals_run_episodes_value_policy():
     """A lookahead policy (the authors' HeR-DRL, when imported) gives the same episode too."""
     try:
-        policy, _ = load_policy("her-drl", "multi", "authors")
+        policy, _ = method_policy("her-drl", "multi", "authors")
     except FileNotFoundError as err:
         pytest.skip(str(err))
     traj = rollout_trajectory(policy, "5H2O", 12)
@@ -101,14 +101,13 @@ def test_plot_unavailable_says_why():
     plt.close(fig)
 
 
-def test_load_policy_missing_checkpoint_names_command(monkeypatch, tmp_path):
-    from herdrl.policies import registry
-
-    monkeypatch.setattr(registry, "RUNS_DIR", tmp_path / "runs")
-    monkeypatch.setattr(registry, "AUTHORS_DIR", tmp_path / "authors")
+def test_method_policy_missing_checkpoint_names_command(monkeypatch, tmp_path):
+    # the registry reads the variables at each call: nothing to rebind
+    monkeypatch.setenv("HERDRL_RUNS_DIR", str(tmp_path / "runs"))
+    monkeypatch.setenv("HERDRL_AUTHORS_DIR", str(tmp_path / "authors"))
     with pytest.raises(FileNotFoundError, match="python -m herdrl"):
-        load_policy("her-drl", "multi", "auto")
-    policy, label = load_policy("orca", "multi")
+        method_policy("her-drl", "multi", "auto")
+    policy, label = method_policy("orca", "multi")
     assert policy.name == "orca" and label
 
 

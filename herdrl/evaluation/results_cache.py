@@ -25,12 +25,12 @@ Multi-robot HeR/HoR(-nocate) split their input rows by position into the trained
 humans and other robots (reference §9.8); the authors' code cannot run them on other counts. Their
 weights do not depend on the counts, though (one GraphConv per edge type, shared by all nodes,
 the same 8 edge types while humans > 1 and other robots > 1), so for another scenario the
-network is rebuilt for that scenario's counts and the same state dict loaded strictly; the
-entry's JSON then records `rebuilt_for` and `trained_on`.
+network is rebuilt for that scenario's counts and the same state dict loaded strictly
+(herdrl.policies.loader.load_policy owns that rule); the entry's JSON then records
+`rebuilt_for` and `trained_on`.
 """
 from __future__ import annotations
 
-import contextlib
 import csv
 import hashlib
 import json
@@ -39,7 +39,6 @@ import time
 from dataclasses import asdict, dataclass, replace
 from datetime import UTC, datetime
 from pathlib import Path
-from unittest import mock
 
 from herdrl.models import POSITIONAL
 from herdrl.policies import registry
@@ -47,6 +46,7 @@ from herdrl.policies.checkpoints import HASH_SCHEME
 from herdrl.policies.registry import ROOT, CheckpointRef
 from herdrl.sim.config import EnvConfig, Scenario
 from herdrl.sim.metrics import EpisodeRecord, summarize
+from herdrl.util.atomic import atomic_write, atomic_write_text
 from herdrl.util.paths import portable_path, scrub
 
 DEFAULT_CACHE_DIR = ROOT / "data" / "results" / "cache"
@@ -214,10 +214,8 @@ def _require_current(directories) -> None:
 
 
 def _write_json_atomic(path: Path, data: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(data, indent=1, sort_keys=True, default=float) + "\n")
-    os.replace(tmp, path)
+    """`data` as the cache's JSON (sorted keys, indent 1), written by herdrl.util.atomic."""
+    atomic_write_text(path, json.dumps(data, indent=1, sort_keys=True, default=float) + "\n")
 
 
 def _relative(path: Path) -> str:
@@ -254,17 +252,6 @@ def _register_locked(directory: Path, ikey: str | None, sha: str, path: Path, me
 
 
 # -- which checkpoints exist: files (through the registry) and the index ---------------------
-
-@contextlib.contextmanager
-def _registry_dirs():
-    """HERDRL_AUTHORS_DIR / HERDRL_RUNS_DIR point the registry elsewhere (tests use empty
-    folders to play a fresh clone without checkpoints)."""
-    with contextlib.ExitStack() as stack:
-        for env, name in (("HERDRL_AUTHORS_DIR", "AUTHORS_DIR"), ("HERDRL_RUNS_DIR", "RUNS_DIR")):
-            if os.environ.get(env):
-                stack.enter_context(mock.patch.object(registry, name, Path(os.environ[env])))
-        yield
-
 
 @dataclass(frozen=True)
 class Known:
@@ -305,8 +292,7 @@ def known_checkpoints(method: str, variant: str, source: str) -> list[Known]:
     """Checkpoints of (method, variant, source): the files the registry finds, else the
     checkpoints of the index (those with cached results; ours: one per seed). The index is
     written when a result is cached, not here."""
-    with _registry_dirs():
-        refs = registry.find(method, variant, source)
+    refs = registry.find(method, variant, source)  # HERDRL_RUNS_DIR / _AUTHORS_DIR honoured
     found = []
     for ref in refs:
         sha, meta = _hash_and_meta(ref.path)
@@ -353,43 +339,12 @@ def _config(humans_after_goal: str) -> EnvConfig:
     return replace(EnvConfig(), humans_after_goal=humans_after_goal)
 
 
-def load_policy(path, scenario, profile: str | None = None):
-    """(policy, meta, rebuilt_for): a checkpoint as an evaluation policy for `scenario`.
-
-    Positional multi-robot HeR/HoR models are rebuilt for the scenario's counts and their state
-    dict loaded strictly (ValueError where the weights do not fit those counts)."""
-    from herdrl.models import OPTIONS, build_model
-    from herdrl.policies.checkpoints import read_checkpoint
-    from herdrl.policies.value_policy import policy_from_checkpoint
-
-    scenario = Scenario.parse(scenario)
-    policy, meta = policy_from_checkpoint(path, profile)
-    if (meta["variant"] == "multi") != scenario.multi_robot:
-        raise ValueError(f"{path} is a {meta['variant']}-robot model; scenario {scenario} "
-                         "is not")
-    trained = Scenario(meta["humans"], meta["other_robots"])
-    if meta["method"] not in POSITIONAL_MULTI or meta["variant"] != "multi" or \
-            scenario == trained:
-        return policy, meta, None
-    payload = read_checkpoint(path)
-    options = {k: meta[k] for k in OPTIONS.get(meta["method"], ()) if k in meta}
-    model = build_model(meta["method"], "multi", scenario.humans, scenario.other_robots,
-                        **options)
-    try:
-        model.load_state_dict(payload["state_dict"], strict=True)
-    except RuntimeError as err:
-        raise ValueError(f"{meta['method']} weights trained on {trained} do not fit "
-                         f"{scenario}: {str(err).splitlines()[0]}") from None
-    model.train(policy.model.training)
-    policy.model = model
-    return policy, meta, str(scenario)
-
-
 def _compute(path: Path, key: CacheKey, directory: Path, ikey: str | None, progress: bool,
              num_envs: int, torch_seed: int) -> Result:
     import torch
 
     from herdrl.evaluation.evaluate import write_results
+    from herdrl.policies.loader import load_policy
     from herdrl.sim.rollout import run_episodes
     from herdrl.sim.scenarios import case_seed, generate_case
     from herdrl.util.provenance import git_revision
@@ -397,7 +352,8 @@ def _compute(path: Path, key: CacheKey, directory: Path, ikey: str | None, progr
     git_revision()  # the code version loaded now is what the result file names
     torch.set_num_threads(1)
     torch.manual_seed(torch_seed)
-    policy, meta, rebuilt = load_policy(path, key.scenario, key.profile)
+    loaded = load_policy(path, key.scenario, key.profile)
+    policy, meta = loaded.policy, loaded.meta
     cfg = _config(key.humans_after_goal)
     generate_case(Scenario.parse(key.scenario), case_seed(key.phase, key.first), cfg)
     start = time.perf_counter()
@@ -405,14 +361,14 @@ def _compute(path: Path, key: CacheKey, directory: Path, ikey: str | None, progr
                            phase=key.phase, num_envs=num_envs, config=cfg,
                            orca_backend=key.backend, progress=progress)
     seconds = time.perf_counter() - start
-    trained = str(Scenario(meta["humans"], meta["other_robots"]))
+    trained = str(loaded.trained_on)
     info = {"policy": policy.name, "scenario": key.scenario, "phase": key.phase,
             "first_case": key.first, "cases": key.cases, "backend": key.backend,
             "humans_after_goal": key.humans_after_goal, "checkpoint": _relative(path),
             "checkpoint_sha256_16": key.checkpoint, "checkpoint_index_key": ikey,
             "method": meta["method"], "variant": meta["variant"], "profile": key.profile,
             "checkpoint_source": scrub(meta.get("source")), "torch_seed": torch_seed,
-            "num_envs": num_envs, "trained_on": trained, "rebuilt_for": rebuilt,
+            "num_envs": num_envs, "trained_on": trained, "rebuilt_for": loaded.rebuilt_for,
             "wall_time_s": seconds,
             "evaluated_at": datetime.now(UTC).isoformat(timespec="seconds"),
             "cache_key": asdict(key)}
@@ -503,8 +459,6 @@ def adopt_result(csv_path, checkpoint, *, cases: int, first: int = 0, phase: str
     for the settings its JSON records. Only for results that the cache's own run would
     reproduce exactly: the same weights, profile, case range and (ST2) torch seed and number
     of environments; `note` says why. Returns the entry's CSV path."""
-    import shutil
-
     csv_path, path = Path(csv_path), Path(checkpoint)
     source = json.loads(csv_path.with_suffix(".json").read_text())
     meta = _read_meta(path)
@@ -523,8 +477,8 @@ def adopt_result(csv_path, checkpoint, *, cases: int, first: int = 0, phase: str
     ikey = next((k for k, v in read_index()["checkpoints"].items()
                  if v["sha256_16"] == key.checkpoint), None)
     target = directory / f"{key.stem}.csv"
-    directory.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(csv_path, target)
+    data = csv_path.read_bytes()
+    atomic_write(target, lambda fh: fh.write(data))
     info = scrub(dict(source))
     info.update({"checkpoint": _relative(path), "checkpoint_sha256_16": key.checkpoint,
                  "checkpoint_index_key": ikey, "method": meta["method"],

@@ -6,11 +6,16 @@ Two sources, each with a fixed home:
 - the authors' release: `data/checkpoints/authors/<single|multi>/<Folder>.pt`, written by
   `python -m herdrl import-authors ../shared/authors_release` (not committed: the authors'
   repository has no licence).
+
+HERDRL_RUNS_DIR / HERDRL_AUTHORS_DIR, where set, move the two homes for every look-up (`find`,
+`resolve`, `authors_path`); they are read at each call, so a test or notebook that sets them
+needs to rebind nothing. Unset, the module's RUNS_DIR / AUTHORS_DIR are used.
 """
 from __future__ import annotations
 
 import csv
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -59,6 +64,19 @@ def run_progress(folder: Path) -> tuple[int, int | None]:
     return done, total
 
 
+def runs_dir() -> Path:
+    """Where ours are looked up: HERDRL_RUNS_DIR where set (read now), else RUNS_DIR."""
+    env = os.environ.get("HERDRL_RUNS_DIR")
+    return Path(env) if env else RUNS_DIR
+
+
+def authors_dir() -> Path:
+    """Where the authors' imported checkpoints are looked up: HERDRL_AUTHORS_DIR where set
+    (read now), else AUTHORS_DIR."""
+    env = os.environ.get("HERDRL_AUTHORS_DIR")
+    return Path(env) if env else AUTHORS_DIR
+
+
 def run_dir(method: str, scenario: str, seed: int) -> Path:
     """Default output folder of `python -m herdrl train`."""
     return RUNS_DIR / scenario / method / f"seed{seed}"
@@ -68,7 +86,7 @@ def authors_path(method: str, variant: str) -> Path | None:
     """Where import-authors writes this method's checkpoint (None: the authors released none)."""
     for (var, folder), m in AUTHORS_MODELS.items():
         if var == variant and m == method:
-            return AUTHORS_DIR / variant / f"{folder}.pt"
+            return authors_dir() / variant / f"{folder}.pt"
     return None
 
 
@@ -87,7 +105,7 @@ def find(method: str, variant: str, source: str) -> list[CheckpointRef]:
         path = authors_path(method, variant)
         return [CheckpointRef(method, variant, "authors", path)] if path and path.is_file() else []
     if source == "ours":
-        base = RUNS_DIR / TRAIN_SCENARIO[variant] / method
+        base = runs_dir() / TRAIN_SCENARIO[variant] / method
         refs = [CheckpointRef(method, variant, "ours", p / "best.pt", int(p.name[4:]))
                 for p in base.glob("seed*") if p.name[4:].isdigit() and (p / "best.pt").is_file()]
         return sorted(refs, key=lambda r: r.seed)

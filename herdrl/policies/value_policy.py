@@ -13,6 +13,7 @@ from dataclasses import replace
 import numpy as np
 import torch
 
+from herdrl.models import FRAMES
 from herdrl.policies.observation import ObservationSpec, current_rows, lookahead_rows
 from herdrl.sim.env import JointState, Lookahead
 from herdrl.sim.metrics import GAMMA
@@ -101,19 +102,14 @@ class FrameStackValuePolicy(ValuePolicy):
                           nxt[:, :, None]], dim=2)
 
 
-def policy_from_checkpoint(path, profile: str | None = None) -> tuple[ValuePolicy, dict]:
-    """Load a herdrl checkpoint as an evaluation policy; returns (policy, metadata).
-
-    The observation profile defaults to the one the checkpoint was trained (or imported) with.
-    """
-    from herdrl.policies.checkpoints import load_checkpoint
-
-    model, meta = load_checkpoint(path)
-    spec = ObservationSpec(profile or meta.get("profile", "paper"),
-                           multi=(meta["variant"] == "multi"),
-                           category=not meta["method"].endswith("-nocate"))
-    # The authors never call eval(): their ST2 keeps dropout on at test time (reference §9.7). No other
-    # model has dropout or batch norm, so the mode matters for ST2 only.
-    model.train(meta["method"] == "st2" and spec.profile == "authors")
-    cls = FrameStackValuePolicy if meta["method"] == "st2" else ValuePolicy
-    return cls(model, spec, name=meta["method"]), meta
+def value_policy_for(model: torch.nn.Module, method: str, variant: str,
+                     profile: str) -> ValuePolicy:
+    """The greedy lookahead policy of `model` (a `method` network of `variant`) with the
+    observation `profile`: frame stacks for the 3-frame models (ST2), the category flag unless
+    the method is a -nocate ablation. The model's train/eval mode is left as the caller set it.
+    herdrl.policies.loader.load_policy builds checkpoints' policies with it, the trainer its
+    acting and validation policies."""
+    spec = ObservationSpec(profile, multi=(variant == "multi"),
+                           category=not method.endswith("-nocate"))
+    cls = FrameStackValuePolicy if FRAMES.get(method, 1) > 1 else ValuePolicy
+    return cls(model, spec, name=method)

@@ -1,8 +1,10 @@
 """Rerun replays: run several policies on the same case and log them into one .rrd file.
 
-Every policy runs in its own single-environment `VecCrowdEnv` (one after the other, the same
-loop as `herdrl.evaluation.evaluate.run_episodes`, so a replay is the episode an evaluation scores) and logs
-under its own entity root `/<name>`:
+Every policy runs in its own single-environment `VecCrowdEnv`, one after the other, through
+`herdrl.sim.rollout.run_episodes` (whose hooks do the logging), so a replay is the episode an
+evaluation scores; checkpoints load through herdrl.policies.loader.load_policy (a positional
+multi-robot model is rebuilt for the scenario's agent counts where its weights fit). Each
+policy logs under its own entity root `/<name>`:
 
 - `robot`, `humans`, `other_robots`: circles (Points2D with the agents' radii) in fixed category
   colours; `heading`: an arrow along the robot's heading;
@@ -43,8 +45,8 @@ import rerun.blueprint as rrb
 
 from herdrl.sim.config import EnvConfig, Scenario
 from herdrl.sim.env import StepResult, VecCrowdEnv
-from herdrl.sim.metrics import EpisodeRecord, EpisodeRecorder
-from herdrl.sim.rollout import Policy
+from herdrl.sim.metrics import EpisodeRecord, wrap_angle
+from herdrl.sim.rollout import Policy, Step, run_episodes
 from herdrl.sim.scenarios import case_seed
 from herdrl.util.atomic import atomic_path
 
@@ -67,10 +69,6 @@ class RecordedEpisode:
     name: str
     record: EpisodeRecord
     final_pos: np.ndarray  # (N, 2) env positions after the last step (robot, humans, others)
-
-
-def _wrap(angle: np.ndarray) -> np.ndarray:
-    return (angle + np.pi) % (2 * np.pi) - np.pi
 
 
 def to_screen(xy) -> np.ndarray:
@@ -126,6 +124,7 @@ class _EpisodeLogger:
         env, log = self.env, self.rec.log
         pos, goal, radius = to_screen(env.pos[0]), to_screen(env.goal[0]), env.radius
         self.trail[t] = pos
+        self.theta = float(env.theta[0])  # the heading the next action starts from
         log(self._path("robot"), rr.Points2D(pos[:1], radii=radius[:1], colors=ROBOT_COLOR))
         log(self._path("humans"), rr.Points2D(pos[self.humans], radii=radius[self.humans],
                                               colors=HUMAN_COLOR))
@@ -146,7 +145,8 @@ class _EpisodeLogger:
                                                       radii=0.02, colors=self.trail_colors))
 
     def action(self, action: np.ndarray, values, theta_before: float, theta_after: float) -> None:
-        """The action taken in this step's state (id or velocity command) and its Q values."""
+        """The action taken in this step's state (id or velocity command) and its Q values;
+        theta_before / theta_after: the robot's heading before and after the step."""
         log, acts = self.rec.log, self.env.action_set
         if np.issubdtype(action.dtype, np.integer):
             index = int(action[0])
@@ -156,7 +156,7 @@ class _EpisodeLogger:
         else:
             index = -1
             vx, vy = (float(v) for v in action[0])
-            speed, rotation = float(np.hypot(vx, vy)), float(_wrap(theta_after - theta_before))
+            speed, rotation = float(np.hypot(vx, vy)), float(wrap_angle(theta_after - theta_before))
             text = f"velocity ({vx:+.3f}, {vy:+.3f}) m/s: speed {speed:.3f} m/s, " \
                    f"heading change {rotation:+.3f} rad"
         log(self._path("action"), rr.TextLog(text, level=rr.TextLogLevel.DEBUG))
@@ -189,33 +189,42 @@ def _set_step(rec: rr.RecordingStream, t: int, dt: float) -> None:
     rec.set_time("sim_time", duration=t * dt)
 
 
-def _run_one(rec: rr.RecordingStream, root: str, policy: Policy, scenario: Scenario, case: int,
-             seed: int, cfg: EnvConfig, phase: str, backend: str, color) -> RecordedEpisode:
-    env = VecCrowdEnv(1, scenario, cfg, orca_backend=backend)
-    recorder = EpisodeRecorder(1, cfg, test_phase=(phase == "test"))
-    env.reset(seeds=[seed])
-    recorder.start([0], [case], [seed], env.pos[:, 0], env.theta)
-    policy.reset([0])
-    logger = _EpisodeLogger(rec, root, env, color)
-    t = 0
-    _set_step(rec, t, cfg.dt)
-    logger.state(t)
-    while True:
-        lookahead = env.lookahead() if policy.needs_lookahead else None
-        action = np.asarray(policy.act(env.observe(), lookahead))
+class _Replay:
+    """run_episodes' hooks for one policy on one case (env 0): log every state, action and
+    outcome under `/<root>`; `episode` is set once the episode has ended."""
+
+    def __init__(self, rec: rr.RecordingStream, root: str, policy: Policy, dt: float, color):
+        self.rec, self.root, self.policy, self.dt, self.color = rec, root, policy, dt, color
+        self.logger: _EpisodeLogger | None = None
+        self.t = 0
+        self.episode: RecordedEpisode | None = None
+
+    def start(self, env: VecCrowdEnv, env_ids) -> None:
+        self.logger = _EpisodeLogger(self.rec, self.root, env, self.color)
+        _set_step(self.rec, self.t, self.dt)
+        self.logger.state(self.t)
+
+    def step(self, step: Step) -> None:
+        logger, policy = self.logger, self.policy
         values = getattr(policy, "last_values", None) if policy.needs_lookahead else None
-        theta_before = float(env.theta[0])
-        res = env.step(action)
-        logger.action(action, values, theta_before, float(env.theta[0]))
-        finished = recorder.record(res)
-        t += 1
-        _set_step(rec, t, cfg.dt)
-        logger.state(t)
-        logger.outcome(res)
-        if finished:
-            record = finished[0][1]
+        logger.action(step.actions, values, logger.theta, float(step.env.theta[0]))
+        self.t += 1
+        _set_step(self.rec, self.t, self.dt)
+        logger.state(self.t)
+        logger.outcome(step.result)
+        if step.finished:
+            record = step.finished[0][1]
             logger.status(record)
-            return RecordedEpisode(root, record, env.pos[0].copy())
+            self.episode = RecordedEpisode(self.root, record, step.env.pos[0].copy())
+
+
+def _run_one(rec: rr.RecordingStream, root: str, policy: Policy, scenario: Scenario, case: int,
+             cfg: EnvConfig, phase: str, backend: str, color) -> RecordedEpisode:
+    replay = _Replay(rec, root, policy, cfg.dt, color)
+    run_episodes(policy, scenario, [case], phase=phase, num_envs=1, config=cfg,
+                 orca_backend=backend, progress=False, on_start=replay.start,
+                 on_step=replay.step)
+    return replay.episode
 
 
 def blueprint(names: Sequence[str], value_names: Sequence[str],
@@ -253,7 +262,7 @@ def record_episodes(policies: Sequence[tuple[str, Policy]], scenario: Scenario |
         raise ValueError("record_episodes needs at least one (name, policy)")
     cfg = config or EnvConfig()
     scenario = Scenario.parse(scenario)
-    seed = case_seed(phase, case)  # validates the case id
+    case_seed(phase, case)  # validates the case id before anything is written
     names = unique_names([name for name, _ in policies])
     value_names = [n for n, (_, p) in zip(names, policies) if p.needs_lookahead]
     out_path = Path(out_path)
@@ -267,7 +276,7 @@ def record_episodes(policies: Sequence[tuple[str, Policy]], scenario: Scenario |
     with atomic_path(out_path) as tmp:  # out_path appears only once complete
         rec.save(tmp, default_blueprint=blueprint(names, value_names, scenario.multi_robot))
         try:
-            return [_run_one(rec, name, policy, scenario, case, seed, cfg, phase, backend,
+            return [_run_one(rec, name, policy, scenario, case, cfg, phase, backend,
                              SERIES_COLORS[k % len(SERIES_COLORS)])
                     for k, (name, (_, policy)) in enumerate(zip(names, policies))]
         finally:
@@ -276,27 +285,6 @@ def record_episodes(policies: Sequence[tuple[str, Policy]], scenario: Scenario |
 
 
 # ---------------------------------------------------------------------------------- CLI
-def _check_model(meta: dict, scenario: Scenario, what: str) -> None:
-    from herdrl.models import POSITIONAL
-
-    trained = Scenario(meta["humans"], meta["other_robots"])
-    if (meta["variant"] == "multi") != scenario.multi_robot:
-        raise ValueError(f"{what} is a {meta['variant']}-robot model; scenario '{scenario}' "
-                         f"{'has no' if meta['variant'] == 'multi' else 'has'} other robots")
-    if meta["method"] in POSITIONAL and meta["variant"] == "multi" and scenario != trained:
-        raise ValueError(f"{what} splits its input rows by position into {trained.humans} "
-                         f"humans and {trained.other_robots} other robots; it cannot run "
-                         f"scenario '{scenario}'")
-
-
-def _load(path, profile: str | None, scenario: Scenario, what: str):
-    from herdrl.policies.value_policy import policy_from_checkpoint
-
-    policy, meta = policy_from_checkpoint(path, profile)
-    _check_model(meta, scenario, what)
-    return policy
-
-
 def build_policies(args, cfg: EnvConfig) -> tuple[list[tuple[str, Policy]], Scenario, list[str]]:
     """(name, policy) pairs from --checkpoint then --policy, the scenario, a source per policy."""
     import torch
@@ -304,6 +292,7 @@ def build_policies(args, cfg: EnvConfig) -> tuple[list[tuple[str, Policy]], Scen
     from herdrl.models import METHODS, MULTI_ONLY
     from herdrl.policies import registry
     from herdrl.policies.checkpoints import read_checkpoint
+    from herdrl.policies.loader import load_policy
     from herdrl.policies.orca_robot import OrcaRobotPolicy
 
     if not args.checkpoint and not args.policy:
@@ -325,7 +314,7 @@ def build_policies(args, cfg: EnvConfig) -> tuple[list[tuple[str, Policy]], Scen
     policies: list[tuple[str, Policy]] = []
     sources: list[str] = []
     for path in args.checkpoint:
-        policy = _load(path, args.profile, scenario, f"checkpoint {path}")
+        policy = load_policy(path, scenario, args.profile).policy
         policies.append((policy.name, policy))
         sources.append(str(path))
     for method in args.policy:
@@ -337,8 +326,8 @@ def build_policies(args, cfg: EnvConfig) -> tuple[list[tuple[str, Policy]], Scen
             raise ValueError(f"{method} is a multi-robot model only; scenario '{scenario}' "
                              "has no other robots")
         ref = registry.resolve(method, variant)
-        policies.append((method, _load(ref.path, args.profile, scenario,
-                                       f"{method} ({ref.label}, {ref.path})")))
+        policies.append((method, load_policy(ref.path, scenario, args.profile,
+                                             what=f"{method} ({ref.label}, {ref.path})").policy))
         sources.append(f"{ref.label}, {ref.path}")
     return policies, scenario, sources
 

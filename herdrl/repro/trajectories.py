@@ -1,8 +1,8 @@
 """One episode's trajectories, their committed cache, and the paper's Figure 5.
 
-`rollout_trajectory` drives a one-environment `VecCrowdEnv` exactly as
-`herdrl.evaluation.evaluate.run_episodes` does (same seed, same reset, same lookahead/act/step order, same
-`EpisodeRecorder`), and keeps every agent's position after each step.
+`rollout_trajectory` runs one case through `herdrl.sim.rollout.run_episodes` with one
+environment (so the same seed, reset, lookahead/act/step order and `EpisodeRecorder` as an
+evaluation) and keeps every agent's state after each step through the loop's hooks.
 
 **Cache.** A rollout of a checkpoint is our own data (our simulator, their or our weights), so
 `panel` keeps it in `data/results/trajectories/` (committed; HERDRL_TRAJECTORIES_DIR moves it):
@@ -41,8 +41,8 @@ import numpy as np
 from herdrl.repro.figure_files import previous_table, relative, save_outputs
 from herdrl.sim.config import EnvConfig, Scenario
 from herdrl.sim.env import VecCrowdEnv
-from herdrl.sim.metrics import EpisodeRecord, EpisodeRecorder
-from herdrl.sim.scenarios import case_seed
+from herdrl.sim.metrics import EpisodeRecord
+from herdrl.sim.rollout import Step, run_episodes
 from herdrl.util.atomic import atomic_write_text
 from herdrl.util.paths import ROOT
 
@@ -95,51 +95,63 @@ class Trajectory:
         return np.arange(self.positions.shape[0]) * self.dt
 
 
+class _TrajectoryRecorder:
+    """run_episodes' hooks that keep env 0's agents' states after the reset and every step."""
+
+    def __init__(self):
+        self.pos: list[np.ndarray] = []
+        self.vel: list[np.ndarray] = []
+        self.goal: list[np.ndarray] = []
+        self.theta: list[float] = []
+        self.env: VecCrowdEnv | None = None
+
+    def start(self, env: VecCrowdEnv, env_ids) -> None:
+        self.env = env
+        self._keep(env)
+
+    def step(self, step: Step) -> None:
+        self._keep(step.env)
+
+    def _keep(self, env: VecCrowdEnv) -> None:
+        self.pos.append(env.pos[0].copy())
+        self.vel.append(env.vel[0].copy())
+        self.goal.append(env.goal[0].copy())
+        self.theta.append(float(env.theta[0]))
+
+
 def rollout_trajectory(policy, scenario: Scenario | str, case: int, *, phase: str = "test",
                        config: EnvConfig | None = None, backend: str = "numba") -> Trajectory:
     """Run `policy` on one case of `phase` and keep every agent's state after each step.
 
-    The loop is run_episodes' with one environment, so status, steps and the metrics in
-    `record` equal run_episodes(policy, scenario, [case], phase=phase, config=config,
-    orca_backend=backend)[0] (seed torch first for a policy that samples, e.g. ST2's dropout).
+    The episode is run_episodes' with one environment (its hooks keep the states), so status,
+    steps and the metrics in `record` equal run_episodes(policy, scenario, [case], phase=phase,
+    config=config, orca_backend=backend)[0] (seed torch first for a policy that samples, e.g.
+    ST2's dropout).
     """
     cfg = config or EnvConfig()
     case = int(case)
-    seed = case_seed(phase, case)
-    env = VecCrowdEnv(1, scenario, cfg, orca_backend=backend)
-    recorder = EpisodeRecorder(1, cfg, test_phase=(phase == "test"))
-    first = np.arange(1)
-    env.reset(seeds=[seed])
-    recorder.start(first, [case], [seed], env.pos[:, 0], env.theta)
-    policy.reset(first)
-    pos, vel, goal, theta = [env.pos[0].copy()], [env.vel[0].copy()], [env.goal[0].copy()], \
-        [float(env.theta[0])]
-    finished: list = []
-    while not finished:
-        lookahead = env.lookahead() if policy.needs_lookahead else None
-        actions = policy.act(env.observe(), lookahead)
-        result = env.step(actions)
-        finished = recorder.record(result)
-        pos.append(env.pos[0].copy())
-        vel.append(env.vel[0].copy())
-        goal.append(env.goal[0].copy())
-        theta.append(float(env.theta[0]))
-    record = finished[0][1]
+    keep = _TrajectoryRecorder()
+    [record] = run_episodes(policy, scenario, [case], phase=phase, num_envs=1, config=cfg,
+                            orca_backend=backend, progress=False, on_start=keep.start,
+                            on_step=keep.step)
+    env = keep.env
     sc = env.scenario
     categories = np.array([ROBOT] + [HUMAN] * sc.humans + [OTHER_ROBOT] * sc.other_robots)
     return Trajectory(policy=getattr(policy, "name", type(policy).__name__), scenario=str(sc),
-                      phase=phase, case=case, positions=np.stack(pos), velocities=np.stack(vel),
-                      goals=np.stack(goal), theta=np.array(theta), radii=env.radius.copy(),
+                      phase=phase, case=case, positions=np.stack(keep.pos),
+                      velocities=np.stack(keep.vel), goals=np.stack(keep.goal),
+                      theta=np.array(keep.theta), radii=env.radius.copy(),
                       categories=categories, status=record.status, steps=record.steps,
                       time=record.nav_time, dt=cfg.dt, record=record)
 
 
-def load_policy(method: str, variant: str, source: str = "authors",
-                config: EnvConfig | None = None, backend: str = "numba"):
-    """(policy, label) for a method name resolved through herdrl.policies.registry, or 'orca' (the
-    ORCA robot, always available); the label names the source (and, for ours, the training
-    episode the checkpoint was saved at). A missing checkpoint raises FileNotFoundError naming the
-    command that produces it (herdrl.policies.registry.resolve)."""
+def method_policy(method: str, variant: str, source: str = "authors",
+                  config: EnvConfig | None = None, backend: str = "numba"):
+    """(policy, label) for a method name resolved through herdrl.policies.registry, or 'orca'
+    (the ORCA robot, always available), to run the variant's training scenario; the label
+    names the source (and, for ours, the training episode the checkpoint was saved at). A
+    missing checkpoint raises FileNotFoundError naming the command that produces it
+    (herdrl.policies.registry.resolve)."""
     if method == "orca":
         from herdrl.policies.orca_robot import OrcaRobotPolicy
 
@@ -150,12 +162,15 @@ def load_policy(method: str, variant: str, source: str = "authors",
 
 
 def _load_ref(ref):
-    """(policy, label, meta) of a registry.CheckpointRef."""
-    from herdrl.policies.value_policy import policy_from_checkpoint
+    """(policy, label, meta) of a registry.CheckpointRef, for its variant's training scenario."""
+    from herdrl.policies import registry
+    from herdrl.policies.loader import load_policy
 
-    policy, meta = policy_from_checkpoint(ref.path)
+    loaded = load_policy(ref.path, registry.TRAIN_SCENARIO[ref.variant])
+    meta = loaded.meta
     episode = meta.get("episode") if ref.source == "ours" else None
-    return policy, ref.label + (f", episode {episode}" if episode is not None else ""), meta
+    return loaded.policy, ref.label + (f", episode {episode}" if episode is not None else ""), \
+        meta
 
 
 # -- the cache of rollouts --------------------------------------------------------------------
@@ -309,21 +324,6 @@ class Panel:
         return self.trajectory is not None
 
 
-def _registry_find(method: str, variant: str, source: str) -> list:
-    """registry.find, with HERDRL_AUTHORS_DIR / HERDRL_RUNS_DIR pointing the registry
-    elsewhere where set (tests play a fresh clone with empty folders)."""
-    import contextlib
-    from unittest import mock
-
-    from herdrl.policies import registry
-
-    with contextlib.ExitStack() as stack:
-        for env, name in (("HERDRL_AUTHORS_DIR", "AUTHORS_DIR"), ("HERDRL_RUNS_DIR", "RUNS_DIR")):
-            if os.environ.get(env):
-                stack.enter_context(mock.patch.object(registry, name, Path(os.environ[env])))
-        return registry.find(method, variant, source)
-
-
 def panel(method: str, variant: str, source: str = "authors", case: int = 12, *,
           phase: str = "test", config: EnvConfig | None = None, backend: str = "numba",
           torch_seed: int = 0, directory: Path | None = None, write_cache: bool = True) -> Panel:
@@ -340,7 +340,7 @@ def panel(method: str, variant: str, source: str = "authors", case: int = 12, *,
     cfg = config or EnvConfig()
     scenario = registry.TRAIN_SCENARIO[variant]
     if method == "orca":
-        policy, label = load_policy("orca", variant, config=cfg, backend=backend)
+        policy, label = method_policy("orca", variant, config=cfg, backend=backend)
         traj = rollout_trajectory(policy, scenario, case, phase=phase, config=cfg,
                                   backend=backend)
         return Panel(method, "none", label, traj, "computed")
@@ -350,7 +350,7 @@ def panel(method: str, variant: str, source: str = "authors", case: int = 12, *,
             "humans_after_goal": cfg.humans_after_goal, "backend": backend}
     problems = []
     for src in sources:
-        refs = _registry_find(method, variant, src)
+        refs = registry.find(method, variant, src)
         if not refs:
             continue
         ref = refs[0]

@@ -67,7 +67,8 @@ def discounted_returns(rewards: np.ndarray, factor: float) -> np.ndarray:
     return out
 
 
-def _wrap(angle: np.ndarray) -> np.ndarray:
+def wrap_angle(angle: np.ndarray) -> np.ndarray:
+    """Angles (rad) wrapped into [-pi, pi)."""
     return (angle + np.pi) % (2 * np.pi) - np.pi
 
 
@@ -125,7 +126,7 @@ class EpisodeRecorder:
         self.min_sep[a] = np.minimum(self.min_sep[a], res.min_human_dist[a])
         self.min_other[a] = np.minimum(self.min_other[a], res.min_other_dist[a])
         self.path[a] += np.linalg.norm(res.robot_pos[a] - self.last_pos[a], axis=-1)
-        self.heading[a] += np.abs(_wrap(res.robot_theta[a] - self.last_theta[a]))
+        self.heading[a] += np.abs(wrap_angle(res.robot_theta[a] - self.last_theta[a]))
         acc = (res.robot_vel[a] - self.last_vel[a]) / dt
         self.acc_sum[a] += np.linalg.norm(acc, axis=-1)
         # jerk needs two accelerations: from the second step on

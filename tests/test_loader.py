@@ -1,0 +1,89 @@
+"""herdrl.policies.loader.load_policy: the one rule for which agent counts a checkpoint runs
+(checkpoints saved here from freshly initialised models, so no authors' release is needed)."""
+from __future__ import annotations
+
+import pytest
+import torch
+
+from herdrl.models import build_model
+from herdrl.policies.checkpoints import save_checkpoint
+from herdrl.policies.loader import CannotRun, load_policy
+from herdrl.policies.value_policy import FrameStackValuePolicy
+from herdrl.sim.config import Scenario
+
+
+def _save(tmp_path, method, variant, humans, other, profile="paper", **options):
+    torch.manual_seed(1)
+    model = build_model(method, variant, humans, other, **options)
+    path = tmp_path / f"{method}-{variant}-{humans}-{other}.pt"
+    return save_checkpoint(path, model, {"profile": profile, "source": "test"}), model
+
+
+def test_no_scenario_runs_the_training_counts(tmp_path):
+    path, model = _save(tmp_path, "her-drl", "multi", 5, 2)
+    loaded = load_policy(path)
+    assert loaded.scenario == loaded.trained_on == Scenario(5, 2)
+    assert not loaded.rebuilt and loaded.rebuilt_for is None
+    assert loaded.policy.name == "her-drl" and loaded.policy.spec.profile == "paper"
+    assert not loaded.policy.model.training
+    rows = torch.randn(3, 7, 14)
+    assert torch.equal(loaded.policy.model(rows), model.eval()(rows))
+
+
+@pytest.mark.parametrize("method", ["her-drl", "hor-drl", "hor-drl-nocate"])
+def test_positional_models_are_rebuilt_with_the_same_weights(tmp_path, method):
+    path, _ = _save(tmp_path, method, "multi", 5, 2)
+    loaded = load_policy(path, "7H3O")
+    assert loaded.rebuilt_for == "7H3O" and loaded.trained_on == Scenario(5, 2)
+    model = loaded.policy.model
+    assert (model.humans, model.other_robots) == (7, 3)
+    saved = torch.load(path, weights_only=True)["state_dict"]
+    state = model.state_dict()
+    assert state.keys() == saved.keys() and all(torch.equal(state[k], saved[k]) for k in saved)
+    dim = 13 if method.endswith("-nocate") else 14
+    assert model(torch.zeros(2, 10, dim)).shape == (2,)
+
+
+@pytest.mark.parametrize("method", ["lm-sarl", "lstm-rl", "gat-drl"])
+def test_count_free_models_run_other_counts_as_they_are(tmp_path, method):
+    path, _ = _save(tmp_path, method, "multi", 5, 2)
+    loaded = load_policy(path, "8H2O")
+    assert not loaded.rebuilt and loaded.scenario == Scenario(8, 2)
+    assert loaded.policy.model(torch.zeros(2, 10, 14)).shape == (2,)
+
+
+@pytest.mark.parametrize("scenario,message", [
+    ("5H1O", "weights trained on 5H2O do not fit 5H1O, so it cannot run scenario '5H1O'"),
+    ("1H2O", "cannot run scenario '1H2O' (size mismatch for "),
+    ("5H", "is a multi-robot model; scenario '5H' has no other robots"),
+])
+def test_what_cannot_run_is_a_specific_error(tmp_path, scenario, message):
+    path, _ = _save(tmp_path, "her-drl", "multi", 5, 2)
+    with pytest.raises(CannotRun, match=message.replace("(", r"\(")):
+        load_policy(path, scenario, what="my model")
+    with pytest.raises(ValueError, match="^my model"):
+        load_policy(path, scenario, what="my model")
+
+
+def test_single_robot_model_refuses_other_robots(tmp_path):
+    path, _ = _save(tmp_path, "lm-sarl", "single", 5, 0)
+    with pytest.raises(CannotRun, match="single-robot model; scenario '5H2O' has other robots"):
+        load_policy(path, "5H2O")
+    assert load_policy(path, "9H").scenario == Scenario(9, 0)
+
+
+def test_st2_keeps_dropout_only_under_the_authors_profile(tmp_path):
+    path, _ = _save(tmp_path, "st2", "single", 5, 0, profile="authors")
+    loaded = load_policy(path)
+    assert isinstance(loaded.policy, FrameStackValuePolicy) and loaded.policy.model.training
+    assert not load_policy(path, profile="paper").policy.model.training
+
+
+def test_unreadable_files_are_not_cannot_run(tmp_path):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"")
+    with pytest.raises(ValueError, match="is not a herdrl checkpoint") as err:
+        load_policy(bad, "5H")
+    assert not isinstance(err.value, CannotRun)
+    with pytest.raises(FileNotFoundError):
+        load_policy(tmp_path / "missing.pt")
