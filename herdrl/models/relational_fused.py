@@ -22,6 +22,7 @@ transposed; op(b) likewise with b stored (k, n) or (n, k).
 from __future__ import annotations
 
 import os
+from typing import NamedTuple
 
 import llvmlite.binding as llvm
 import numpy as np
@@ -49,6 +50,29 @@ _sgemm = types.ExternalFunction("sgemm_", types.void(*([types.voidptr] * 13)))
 _NO, _TRANS = 78, 84  # 'N', 'T'
 
 
+class Layout(NamedTuple):
+    """Where one model's weights lie in the flat buffer, and the shapes that go with them
+    (fixed for a model; built by FusedRelational)."""
+
+    mlp_tab: np.ndarray  # int64 (nets, depth, 4): per Linear of w_r, w_h[, w_o], value_net:
+    #                      weight offset, bias offset, out, in
+    mlp_nl: np.ndarray  # int64 (nets,): the number of Linears of each
+    conv_tab: np.ndarray  # int64 (2, 4): per conv, stacked weight offset, rel_bias offset, out, in
+    num_e: int  # edge types
+    vec: int  # torch's float vector length, for the sums in its order (VEC)
+
+
+class Plan(NamedTuple):
+    """The graph's block structure for one number of agents (`RelationalValueNet.plan`), as the
+    flat arrays the compiled code reads."""
+
+    sizes: np.ndarray  # int64 (G,): nodes per block
+    context: np.ndarray  # float32 (G * G * 2E,)
+    self_term: np.ndarray  # float32 (G * 2E,)
+    bias: np.ndarray  # float32 (G * E,)
+    multi_rows: np.ndarray  # int64: the blocks with more than one node
+
+
 _CHECKED: list[bool] = []
 
 
@@ -66,22 +90,36 @@ def fused_available() -> bool:
 def _sgemm_agrees_with_torch() -> bool:
     g = torch.Generator().manual_seed(0)
     a, b = torch.randn(5, 3, generator=g), torch.randn(3, 4, generator=g)
-    s = (np.empty(8, np.int32), np.empty(2, np.float32), np.empty(2, np.uint8))
+    s = _scratch()
     for ta in (False, True):
         for tb in (False, True):
             aa = (a.t() if ta else a).contiguous().numpy().ravel()
             bb = (b.t() if tb else b).contiguous().numpy().ravel()
             c = np.zeros(20, np.float32)
-            _gemm(ta, tb, 5, 4, 3, aa, bb, c, 0.0, s[0], s[1], s[2])
+            _gemm(ta, tb, 5, 4, 3, aa, bb, c, 0.0, s)
             if not np.allclose(c, (a @ b).numpy().ravel(), rtol=1e-5, atol=1e-5):
                 return False
     return True
 
 
+class _Scratch(NamedTuple):
+    """The by-pointer arguments of one sgemm_ call: dimensions, alpha / beta, 'N' / 'T'."""
+
+    ints: np.ndarray  # int32 (8,)
+    floats: np.ndarray  # float32 (2,)
+    flags: np.ndarray  # uint8 (2,)
+
+
 @njit(cache=True)
-def _gemm(ta, tb, m, n, k, a, b, c, beta, ints, floats, flags):
+def _scratch():
+    return _Scratch(np.empty(8, np.int32), np.empty(2, np.float32), np.empty(2, np.uint8))
+
+
+@njit(cache=True)
+def _gemm(ta, tb, m, n, k, a, b, c, beta, s):
     if m == 0 or n == 0:
         return
+    ints, floats, flags = s.ints, s.floats, s.flags
     # row-major c = op(a) op(b) is column-major c^T = op(b)^T op(a)^T: swap the operands
     ints[0], ints[1], ints[2] = n, m, k
     ints[3] = k if tb else n  # leading dimension of b as stored
@@ -229,7 +267,7 @@ def _mlp_forward(P, tab, nl, x, rows, relu_last, acts, s):
         bias = P[b:b + out]
         for r in range(rows):  # bias first, then y += x W^T (torch's addmm)
             _copy_into(y[r * out:(r + 1) * out], bias)
-        _gemm(False, True, rows, out, inp, x, P[w:w + out * inp], y, 1.0, s[0], s[1], s[2])
+        _gemm(False, True, rows, out, inp, x, P[w:w + out * inp], y, 1.0, s)
         if relu_last or layer < nl - 1:
             _relu(y)
         acts.append(y)
@@ -244,20 +282,21 @@ def _mlp_backward(P, Gr, tab, nl, acts, base, dy, rows, relu_last, need_input_gr
         w, b, out, inp = tab[layer, 0], tab[layer, 1], tab[layer, 2], tab[layer, 3]
         if relu_last or layer < nl - 1:
             _relu_grad(dy, acts[base + layer + 1])
-        _gemm(True, False, out, inp, rows, dy, acts[base + layer], Gr[w:w + out * inp], 0.0,
-              s[0], s[1], s[2])
+        _gemm(True, False, out, inp, rows, dy, acts[base + layer], Gr[w:w + out * inp], 0.0, s)
         _col_sums(dy, rows, out, Gr[b:b + out], vec)
         if layer == 0 and not need_input_grad:
             return dy
         dx = np.empty(rows * inp, np.float32)
-        _gemm(False, False, rows, inp, out, dy, P[w:w + out * inp], dx, 0.0, s[0], s[1], s[2])
+        _gemm(False, False, rows, inp, out, dy, P[w:w + out * inp], dx, 0.0, s)
         dy = dx
     return dy
 
 
 @njit(cache=True)
-def _forward(X, P, mlp_tab, mlp_nl, conv_tab, num_e, sizes, context, self_term, bias, s):
+def _forward(X, P, layout, plan, s):
     """V for rows X (B, N, D) and everything the backward pass needs."""
+    mlp_tab, mlp_nl, conv_tab, num_e = layout.mlp_tab, layout.mlp_nl, layout.conv_tab, layout.num_e
+    sizes, context, self_term, bias = plan.sizes, plan.context, plan.self_term, plan.bias
     b, d_in = X.shape[0], X.shape[2]
     num_g = sizes.size
     e2 = 2 * num_e
@@ -286,8 +325,7 @@ def _forward(X, P, mlp_tab, mlp_nl, conv_tab, num_e, sizes, context, self_term, 
     w1, bias1_off, o, i = conv_tab[0, 0], conv_tab[0, 1], conv_tab[0, 2], conv_tab[0, 3]
     oi = o * i
     r_all = np.empty(num_g * num_g * oi, np.float32)
-    _gemm(False, False, num_g * num_g, oi, e2, context, P[w1:w1 + e2 * oi], r_all, 0.0,
-          s[0], s[1], s[2])
+    _gemm(False, False, num_g * num_g, oi, e2, context, P[w1:w1 + e2 * oi], r_all, 0.0, s)
     r1t = np.empty(num_g * i * num_g * o, np.float32)  # (G i, G o)
     for h in range(num_g):  # (written in order: the strided side is the read)
         for ii in range(i):
@@ -296,23 +334,21 @@ def _forward(X, P, mlp_tab, mlp_nl, conv_tab, num_e, sizes, context, self_term, 
                     r1t[(h * i + ii) * num_g * o + g * o + oo] = r_all[(g * num_g + h) * oi
                                                                        + oo * i + ii]
     d1 = np.empty(num_g * oi, np.float32)
-    _gemm(False, False, num_g, oi, e2, self_term, P[w1:w1 + e2 * oi], d1, 0.0, s[0], s[1], s[2])
+    _gemm(False, False, num_g, oi, e2, self_term, P[w1:w1 + e2 * oi], d1, 0.0, s)
     bias1 = np.empty(num_g * o, np.float32)
-    _gemm(False, False, num_g, o, num_e, bias, P[bias1_off:bias1_off + num_e * o], bias1, 0.0,
-          s[0], s[1], s[2])
+    _gemm(False, False, num_g, o, num_e, bias, P[bias1_off:bias1_off + num_e * o], bias1, 0.0, s)
     sums1 = _block_sums(acts, bases, mlp_nl, sizes, b, i)
     ctx = np.empty(b * num_g * o, np.float32)
     for j in range(b):
         _copy_into(ctx[j * num_g * o:(j + 1) * num_g * o], bias1)
-    _gemm(False, False, b, num_g * o, num_g * i, sums1, r1t, ctx, 1.0, s[0], s[1], s[2])
+    _gemm(False, False, b, num_g * o, num_g * i, sums1, r1t, ctx, 1.0, s)
     hidden = []
     for g in range(num_g):
         n_g = sizes[g]
         h = np.empty(n_g * b * o, np.float32)
         if n_g > 1:
             emb = acts[bases[g] + mlp_nl[g]]
-            _gemm(False, True, n_g * b, o, i, emb, d1[g * oi:(g + 1) * oi], h, 0.0,
-                  s[0], s[1], s[2])
+            _gemm(False, True, n_g * b, o, i, emb, d1[g * oi:(g + 1) * oi], h, 0.0, s)
         else:
             h[:] = 0.0
         _add_share(h, n_g, b, o, ctx, num_g * o, g * o)
@@ -324,22 +360,21 @@ def _forward(X, P, mlp_tab, mlp_nl, conv_tab, num_e, sizes, context, self_term, 
     oi2 = o2 * i2
     r_rob = np.empty(num_g * oi2, np.float32)
     _gemm(False, False, num_g, oi2, e2, context, P[w2:w2 + e2 * oi2], r_rob, 0.0,
-          s[0], s[1], s[2])  # the first G rows of context are the robot's
+          s)  # the first G rows of context are the robot's
     r2t = np.empty(num_g * i2 * o2, np.float32)  # (G i2, o2)
     for h in range(num_g):
         for ii in range(i2):
             for oo in range(o2):
                 r2t[(h * i2 + ii) * o2 + oo] = r_rob[h * oi2 + oo * i2 + ii]
     bias2 = np.empty(o2, np.float32)
-    _gemm(False, False, 1, o2, num_e, bias, P[bias2_off:bias2_off + num_e * o2], bias2, 0.0,
-          s[0], s[1], s[2])
+    _gemm(False, False, 1, o2, num_e, bias, P[bias2_off:bias2_off + num_e * o2], bias2, 0.0, s)
     sums2 = np.empty(b * num_g * i2, np.float32)
     for g in range(num_g):
         _node_sum(hidden[g], sizes[g], b, i2, sums2, num_g * i2, g * i2)
     robot = np.empty(b * o2, np.float32)
     for j in range(b):
         _copy_into(robot[j * o2:(j + 1) * o2], bias2)
-    _gemm(False, False, b, o2, num_g * i2, sums2, r2t, robot, 1.0, s[0], s[1], s[2])
+    _gemm(False, False, b, o2, num_g * i2, sums2, r2t, robot, 1.0, s)
     _relu(robot)
     bases[num_g] = len(acts)
     acts.append(robot)
@@ -388,22 +423,20 @@ def _block_sums(acts, bases, mlp_nl, sizes, b, width):
 
 
 @njit(cache=True, nogil=True)
-def fused_value(X, P, mlp_tab, mlp_nl, conv_tab, num_e, sizes, context, self_term, bias):
-    """V(X) (B,) with the weights in the flat buffer P."""
-    s = (np.empty(8, np.int32), np.empty(2, np.float32), np.empty(2, np.uint8))
-    acts = _forward(X, P, mlp_tab, mlp_nl, conv_tab, num_e, sizes, context, self_term, bias,
-                    s)[0]
-    return acts[-1].copy()
+def fused_value(X, P, layout, plan):
+    """V(X) (B,) with the weights in the flat buffer P (a Layout), for the graph of a Plan."""
+    return _forward(X, P, layout, plan, _scratch())[0][-1].copy()
 
 
 @njit(cache=True, nogil=True)
-def fused_step(X, y, P, Gr, mlp_tab, mlp_nl, conv_tab, num_e, sizes, context, self_term, bias,
-               multi_rows, vec):
+def fused_step(X, y, P, Gr, layout, plan):
     """MSE(V(X), y): writes dL/dp for every parameter into Gr (same layout as P); returns the
-    loss. multi_rows: indices of the blocks with more than one node."""
-    s = (np.empty(8, np.int32), np.empty(2, np.float32), np.empty(2, np.uint8))
-    acts, bases, r1t, d1, sums1, hidden, r2t, sums2 = _forward(
-        X, P, mlp_tab, mlp_nl, conv_tab, num_e, sizes, context, self_term, bias, s)
+    loss."""
+    s = _scratch()
+    acts, bases, r1t, d1, sums1, hidden, r2t, sums2 = _forward(X, P, layout, plan, s)
+    mlp_tab, mlp_nl, conv_tab, num_e = layout.mlp_tab, layout.mlp_nl, layout.conv_tab, layout.num_e
+    sizes, self_term, bias, multi_rows = plan.sizes, plan.self_term, plan.bias, plan.multi_rows
+    context, vec = plan.context, layout.vec
     b = X.shape[0]
     num_g = sizes.size
     e2 = 2 * num_e
@@ -426,21 +459,20 @@ def fused_step(X, y, P, Gr, mlp_tab, mlp_nl, conv_tab, num_e, sizes, context, se
     w2, bias2_off, o2, i2 = conv_tab[1, 0], conv_tab[1, 1], conv_tab[1, 2], conv_tab[1, 3]
     oi2 = o2 * i2
     g_r2t = np.empty(num_g * i2 * o2, np.float32)
-    _gemm(True, False, num_g * i2, o2, b, sums2, d_robot, g_r2t, 0.0, s[0], s[1], s[2])
+    _gemm(True, False, num_g * i2, o2, b, sums2, d_robot, g_r2t, 0.0, s)
     g_rob = np.empty(num_g * oi2, np.float32)
     for h in range(num_g):
         for oo in range(o2):
             for ii in range(i2):
                 g_rob[h * oi2 + oo * i2 + ii] = g_r2t[(h * i2 + ii) * o2 + oo]
-    _gemm(True, False, e2, oi2, num_g, context, g_rob, Gr[w2:w2 + e2 * oi2], 0.0,
-          s[0], s[1], s[2])
+    _gemm(True, False, e2, oi2, num_g, context, g_rob, Gr[w2:w2 + e2 * oi2], 0.0, s)
     d_rsum = np.empty(o2, np.float32)
     _col_sums(d_robot, b, o2, d_rsum, vec)
     for e in range(num_e):
         for oo in range(o2):
             Gr[bias2_off + e * o2 + oo] = bias[e] * d_rsum[oo]
     d_sums2 = np.empty(b * num_g * i2, np.float32)
-    _gemm(False, True, b, num_g * i2, o2, d_robot, r2t, d_sums2, 0.0, s[0], s[1], s[2])
+    _gemm(False, True, b, num_g * i2, o2, d_robot, r2t, d_sums2, 0.0, s)
 
     # layer 1: every node gets its block's share of d_sums2, through the ReLU
     w1, bias1_off, o, i = conv_tab[0, 0], conv_tab[0, 1], conv_tab[0, 2], conv_tab[0, 3]
@@ -458,7 +490,7 @@ def fused_step(X, y, P, Gr, mlp_tab, mlp_nl, conv_tab, num_e, sizes, context, se
         _node_sum(d, n_g, b, o, d_ctx, num_g * o, g * o)
         d_out.append(d)
     g_r1t = np.empty(num_g * i * num_g * o, np.float32)
-    _gemm(True, False, num_g * i, num_g * o, b, sums1, d_ctx, g_r1t, 0.0, s[0], s[1], s[2])
+    _gemm(True, False, num_g * i, num_g * o, b, sums1, d_ctx, g_r1t, 0.0, s)
     g_all = np.empty(num_g * num_g * oi, np.float32)
     for g in range(num_g):
         for h in range(num_g):
@@ -467,7 +499,7 @@ def fused_step(X, y, P, Gr, mlp_tab, mlp_nl, conv_tab, num_e, sizes, context, se
                     g_all[(g * num_g + h) * oi + oo * i + ii] = g_r1t[(h * i + ii) * num_g * o
                                                                       + g * o + oo]
     g_w1 = Gr[w1:w1 + e2 * oi]
-    _gemm(True, False, e2, oi, num_g * num_g, context, g_all, g_w1, 0.0, s[0], s[1], s[2])
+    _gemm(True, False, e2, oi, num_g * num_g, context, g_all, g_w1, 0.0, s)
     m = multi_rows.size
     if m > 0:
         g_d1 = np.empty(m * oi, np.float32)
@@ -475,23 +507,21 @@ def fused_step(X, y, P, Gr, mlp_tab, mlp_nl, conv_tab, num_e, sizes, context, se
         for r in range(m):
             g = multi_rows[r]
             _gemm(True, False, o, i, sizes[g] * b, d_out[g], acts[bases[g] + mlp_nl[g]],
-                  g_d1[r * oi:(r + 1) * oi], 0.0, s[0], s[1], s[2])
+                  g_d1[r * oi:(r + 1) * oi], 0.0, s)
             st[r * e2:(r + 1) * e2] = self_term[g * e2:(g + 1) * e2]
-        _gemm(True, False, e2, oi, m, st, g_d1, g_w1, 1.0, s[0], s[1], s[2])
+        _gemm(True, False, e2, oi, m, st, g_d1, g_w1, 1.0, s)
     d_csum = np.empty(num_g * o, np.float32)
     _col_sums(d_ctx, b, num_g * o, d_csum, vec)
-    _gemm(True, False, num_e, o, num_g, bias, d_csum, Gr[bias1_off:bias1_off + num_e * o], 0.0,
-          s[0], s[1], s[2])
+    _gemm(True, False, num_e, o, num_g, bias, d_csum, Gr[bias1_off:bias1_off + num_e * o], 0.0, s)
     d_sums1 = np.empty(b * num_g * i, np.float32)
-    _gemm(False, True, b, num_g * i, num_g * o, d_ctx, r1t, d_sums1, 0.0, s[0], s[1], s[2])
+    _gemm(False, True, b, num_g * i, num_g * o, d_ctx, r1t, d_sums1, 0.0, s)
 
     # embeddings: the block's share of d_sums1, plus the self term's for multi-node blocks
     for g in range(num_g):
         n_g = sizes[g]
         d = np.empty(n_g * b * i, np.float32)
         if n_g > 1:
-            _gemm(False, False, n_g * b, i, o, d_out[g], d1[g * oi:(g + 1) * oi], d, 0.0,
-                  s[0], s[1], s[2])
+            _gemm(False, False, n_g * b, i, o, d_out[g], d1[g * oi:(g + 1) * oi], d, 0.0, s)
         else:
             d[:] = 0.0
         _add_share(d, n_g, b, i, d_sums1, num_g * i, g * i)
@@ -523,8 +553,7 @@ def parameter_spans(model) -> dict:
 
 
 @njit(cache=True, nogil=True)
-def fused_step_rows(S, T, idx, P, Gr, mlp_tab, mlp_nl, conv_tab, num_e, sizes, context,
-                    self_term, bias, multi_rows, vec):
+def fused_step_rows(S, T, idx, P, Gr, layout, plan):
     """fused_step on the minibatch S[idx, 0], T[idx] of replay storage S (C, 1, N, D), T (C,)."""
     b, n, d = idx.size, S.shape[2], S.shape[3]
     X = np.empty((b, n, d), np.float32)
@@ -534,8 +563,7 @@ def fused_step_rows(S, T, idx, P, Gr, mlp_tab, mlp_nl, conv_tab, num_e, sizes, c
         y[j] = T[row]
         for k in range(n):
             _copy_into(X[j, k], S[row, 0, k])
-    return fused_step(X, y, P, Gr, mlp_tab, mlp_nl, conv_tab, num_e, sizes, context, self_term,
-                      bias, multi_rows, vec)
+    return fused_step(X, y, P, Gr, layout, plan)
 
 
 class FusedRelational:
@@ -556,59 +584,57 @@ class FusedRelational:
         self.G = flat.grad.numpy() if flat is not None and flat.grad is not None else None
         nets = ["w_r", "w_h"] + (["w_o"] if self.multi else []) + ["value_net"]
         depth = max(sum(isinstance(m, torch.nn.Linear) for m in getattr(model, n)) for n in nets)
-        self.mlp_tab = np.zeros((len(nets), depth, 4), np.int64)
-        self.mlp_nl = np.zeros(len(nets), np.int64)
+        mlp_tab = np.zeros((len(nets), depth, 4), np.int64)
+        mlp_nl = np.zeros(len(nets), np.int64)
         for k, net in enumerate(nets):
             layers = [(j, m) for j, m in enumerate(getattr(model, net))
                       if isinstance(m, torch.nn.Linear)]
-            self.mlp_nl[k] = len(layers)
+            mlp_nl[k] = len(layers)
             for layer, (j, m) in enumerate(layers):
-                self.mlp_tab[k, layer] = (spans[f"{net}.{j}.weight"][0],
+                mlp_tab[k, layer] = (spans[f"{net}.{j}.weight"][0],
                                           spans[f"{net}.{j}.bias"][0], m.out_features,
                                           m.in_features)
-        self.conv_tab = np.zeros((2, 4), np.int64)
+        conv_tab = np.zeros((2, 4), np.int64)
         for k, name in enumerate(("conv1", "conv2")):
             conv = getattr(model, name)
             e, o, i = conv.rel_weight.shape
             w, r = spans[f"{name}.rel_weight"][0], spans[f"{name}.root_weight"][0]
             if r != w + e * o * i:
                 raise ValueError(f"{name}.root_weight must follow rel_weight in the flat buffer")
-            self.conv_tab[k] = (w, spans[f"{name}.rel_bias"][0], o, i)
-        self.num_e = int(model.conv1.rel_weight.shape[0])
-        self._plans: dict = {}
+            conv_tab[k] = (w, spans[f"{name}.rel_bias"][0], o, i)
+        self.layout = Layout(mlp_tab, mlp_nl, conv_tab, int(model.conv1.rel_weight.shape[0]), VEC)
+        self._plans: dict[int, Plan] = {}
 
-    def _plan(self, humans: int):
+    def _plan(self, humans: int) -> Plan:
         if humans not in self._plans:
             p = self.model.plan(humans, "cpu")
-            self._plans[humans] = (
+            self._plans[humans] = Plan(
                 np.array(p.sizes, np.int64), p.context.numpy().ravel().copy(),
                 p.self_term.numpy().ravel().copy(), p.bias.numpy().ravel().copy(),
                 np.array([g for g, n in enumerate(p.sizes) if n > 1], np.int64))
         return self._plans[humans]
 
-    def _args(self, states: torch.Tensor):
+    def _args(self, states: torch.Tensor) -> tuple[np.ndarray, Plan]:
+        """The rows as a float32 array (checked against the model) and their graph's Plan."""
         model = self.model
         _, n = check_rows(states, model.input_dim, model.name,
                           model.humans + model.other_robots if self.multi else None)
         if states.dtype != torch.float32:  # the compiled code reads float32 buffers
             raise ValueError(f"{model.name} (fused) expects float32 rows, got {states.dtype}")
-        sizes, context, self_term, bias, multi_rows = self._plan(
-            model.humans if self.multi else n)
-        x = states.detach().contiguous().numpy()
-        return x, sizes, context, self_term, bias, multi_rows
+        plan = self._plan(model.humans if self.multi else n)
+        return states.detach().contiguous().numpy(), plan
 
     def step(self, states: torch.Tensor, targets: torch.Tensor) -> float:
         if self.G is None:
             raise ValueError("FusedRelational.step needs a flat buffer with a .grad")
-        x, sizes, context, self_term, bias, multi_rows = self._args(states)
+        x, plan = self._args(states)
         if targets.shape != (x.shape[0],) or targets.dtype != torch.float32:
             raise ValueError(f"targets must be float32 of shape ({x.shape[0]},), got "
                              f"{targets.dtype} {tuple(targets.shape)}")
         if x.shape[0] == 0:
             raise ValueError("a learning step needs at least one sample")
         y = targets.detach().contiguous().numpy()
-        return fused_step(x, y, self.P, self.G, self.mlp_tab, self.mlp_nl, self.conv_tab,
-                          self.num_e, sizes, context, self_term, bias, multi_rows, VEC)
+        return fused_step(x, y, self.P, self.G, self.layout, plan)
 
     def step_rows(self, states: torch.Tensor, targets: torch.Tensor, idx: np.ndarray) -> float:
         """step() on states[idx, 0], targets[idx] (replay storage (C, 1, N, D) and (C,)),
@@ -624,19 +650,17 @@ class FusedRelational:
         if idx.ndim != 1 or idx.size == 0 or idx.min() < 0 or idx.max() >= len(states):
             raise ValueError(f"minibatch indices must be a non-empty 1-D array in "
                              f"[0, {len(states)})")
-        _, sizes, context, self_term, bias, multi_rows = self._args(states[:1, 0])
+        plan = self._args(states[:1, 0])[1]
         return fused_step_rows(states.numpy(), targets.numpy(), idx, self.P, self.G,
-                               self.mlp_tab, self.mlp_nl, self.conv_tab, self.num_e, sizes,
-                               context, self_term, bias, multi_rows, VEC)
+                               self.layout, plan)
 
     def value(self, states: torch.Tensor, P: np.ndarray | None = None) -> torch.Tensor:
         """V(states) (B,) with the weights P (default: the bound flat buffer)."""
         P = self.P if P is None else P
-        x, sizes, context, self_term, bias, _ = self._args(states)
+        x, plan = self._args(states)
         if x.shape[0] == 0:
             return torch.zeros(0)
-        return torch.from_numpy(fused_value(x, P, self.mlp_tab, self.mlp_nl, self.conv_tab,
-                                            self.num_e, sizes, context, self_term, bias))
+        return torch.from_numpy(fused_value(x, P, self.layout, plan))
 
 
 def inference_value(model, states: torch.Tensor) -> torch.Tensor:
