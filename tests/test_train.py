@@ -2,8 +2,10 @@
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import os
+import pickle
 import shutil
 import signal
 import subprocess
@@ -12,14 +14,20 @@ import time
 from dataclasses import asdict, replace
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from torch import nn
 
 from herdrl import cli
-from herdrl.learn.train import ReplayBuffer, TrainConfig, Trainer
+from herdrl.learn.replay import ReplayBuffer
+from herdrl.learn.run_folder import STATE_FORMAT
+from herdrl.learn.train import TrainConfig, Trainer
 from herdrl.models import relational_fused
+from herdrl.policies.value_policy import epsilon_greedy
 from herdrl.sim.config import EnvConfig
+from herdrl.sim.env import VecCrowdEnv
+from herdrl.sim.metrics import EpisodeRecorder
 from herdrl.sim.scenarios import case_seed
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -115,12 +123,33 @@ def test_refreshing_with_nothing_stale_runs_no_forward():
     assert buf.targets[:2].tolist() == [2.0, 2.0]
 
 
-def test_a_frame_stacking_model_trains(tmp_path):
+def test_a_frame_stacking_model_trains_and_resumes(tmp_path):
+    """ST2 trains; its last.pt holds plain data only (weights_only=True loads it), and a run
+    resumed from one taken mid-episode (frame history in the policy and in the replay rows)
+    ends as the straight run does."""
+    straight, resumed = tmp_path / "straight", tmp_path / "resumed"
     trainer = Trainer(tiny(method="st2", episodes=4, num_envs=4, val_every=4, val_cases=2,
-                           val_workers=0), tmp_path, progress=False)
+                           checkpoint_every=2, val_workers=0), straight, progress=False)
+    save = trainer.save
+
+    def save_and_keep():
+        save()
+        if trainer.finished == 2:
+            shutil.copytree(straight, resumed)
+
+    trainer.save = save_and_keep
     trainer.run()
     assert trainer.finished == 4 and trainer.buffer.states.shape[1] == 3
-    assert [int(r["episode"]) for r in log_rows(tmp_path)] == [4]
+    assert [int(r["episode"]) for r in log_rows(straight)] == [4]
+    payload = torch.load(resumed / "last.pt", weights_only=True)
+    assert payload["finished"] == 2 and payload["policy"]["_prev_pos"].shape == (4, 4, 2)
+    again = Trainer.resume(resumed, progress=False)
+    assert isinstance(again.policy._prev_pos, np.ndarray) and again.running.sum() == 2
+    again.run()
+    assert log_rows(resumed) == log_rows(straight)
+    assert log_rows(resumed, "val_log.csv") == log_rows(straight, "val_log.csv")
+    assert all(torch.equal(a, b) for a, b in zip(trainer.model.state_dict().values(),
+                                                 again.model.state_dict().values()))
 
 
 def test_a_run_follows_the_schedule(tmp_path):
@@ -173,7 +202,7 @@ def test_validation_in_a_second_process_changes_nothing(tmp_path):
     Trainer(tiny(val_workers=0), a, progress=False).run()
     trainer = Trainer(tiny(val_workers=1), b, progress=False)
     trainer.run()
-    assert trainer._pool is None and not trainer._pending  # shut down, all recorded
+    assert trainer.validations.pool is None and not trainer.validations.pending  # all recorded
     assert log_rows(a) == log_rows(b)
     assert log_rows(a, "val_log.csv") == log_rows(b, "val_log.csv")
     assert [int(r["episode"]) for r in log_rows(b, "val_log.csv")] == [0, 8, 16]
@@ -204,7 +233,7 @@ def test_a_checkpoint_keeps_validations_still_running(tmp_path):
     from it records them exactly as an uninterrupted run does."""
     reference = tmp_path / "reference"
     Trainer(tiny(val_workers=0), reference, progress=False).run()
-    assert torch.load(reference / "last.pt", weights_only=False)["pending_validations"] == []
+    assert torch.load(reference / "last.pt", weights_only=True)["pending_validations"] == []
 
     out = tmp_path / "run"
     early = Trainer(tiny(val_workers=1), out, progress=False)
@@ -220,7 +249,7 @@ def test_a_checkpoint_keeps_validations_still_running(tmp_path):
     early.save = save_then_die
     with pytest.raises(KeyboardInterrupt):
         early.run()
-    saved = torch.load(out / "last.pt", weights_only=False)
+    saved = torch.load(out / "last.pt", weights_only=True)
     assert [ep for ep, _ in saved["pending_validations"]] == [0, 8]
     Trainer.resume(out, progress=False).run()
     assert log_rows(out, "val_log.csv") == log_rows(reference, "val_log.csv")
@@ -241,7 +270,7 @@ def _last_checkpoint_episode(out: Path) -> int:
     path = out / "last.pt"
     if not path.exists():
         return -1
-    return torch.load(path, map_location="cpu", weights_only=False)["finished"]
+    return torch.load(path, map_location="cpu", weights_only=True)["finished"]
 
 
 def _processes_mentioning(text: str) -> list[int]:
@@ -468,3 +497,88 @@ def test_committed_timing_reruns_reproduce_the_committed_runs(rerun):
     run = ROOT / "data" / "runs" / config["scenario"] / config["method"] / f"seed{config['seed']}"
     assert log_rows(folder) == log_rows(run)
     assert log_rows(folder, "val_log.csv") == log_rows(run, "val_log.csv")
+
+
+LEGACY = ROOT / "tests" / "data" / "legacy_resume"
+
+
+def weights_digest(state_dict: dict) -> str:
+    """sha256 over tensor names, dtypes, shapes and bytes (as tests/data/legacy_resume/
+    make_fixtures.py computes it)."""
+    digest = hashlib.sha256()
+    for name in sorted(state_dict):
+        tensor = state_dict[name].detach().cpu().contiguous()
+        digest.update(f"{name}\0{tensor.dtype}\0{list(tensor.shape)}\0".encode())
+        digest.update(tensor.reshape(-1).view(torch.uint8).numpy().tobytes())
+    return digest.hexdigest()
+
+
+@pytest.mark.parametrize("case", sorted(p.name for p in LEGACY.iterdir() if p.is_dir()))
+def test_a_last_pt_written_before_the_subpackages_resumes_exactly(tmp_path, case):
+    """tests/data/legacy_resume/<case>/last.pt was saved at episode 4 by the trainer of commit
+    f0ed951 (live objects pickled under the old module names); resumed here, the run finishes
+    with the logs and weights of that old code's own continuation."""
+    fixture = LEGACY / case
+    with pytest.raises(pickle.UnpicklingError):  # it is the old format: objects pickled
+        torch.load(fixture / "last.pt", weights_only=True)
+    out = tmp_path / "run"
+    out.mkdir()
+    shutil.copy(fixture / "last.pt", out / "last.pt")
+    trainer = Trainer.resume(out, progress=False)
+    assert trainer.finished == 4 and trainer.env.rngs[0] is not None
+    trainer.run()
+    expected = json.loads((fixture / "expected" / "expected.json").read_text())
+    assert log_rows(out) == log_rows(fixture / "expected")
+    assert log_rows(out, "val_log.csv") == log_rows(fixture / "expected", "val_log.csv")
+    assert (trainer.finished, trainer.best_episode) == (expected["finished"],
+                                                        expected["best_episode"])
+    assert weights_digest(trainer.model.state_dict()) == expected["final_weights"]
+    if expected["best_weights"] is None:  # the best came before the resume point
+        assert not (out / "best.pt").exists()
+    else:
+        best = torch.load(out / "best.pt", weights_only=True)["state_dict"]
+        assert weights_digest(best) == expected["best_weights"]
+    # the state it saves now is the declared one, and resumes the same
+    saved = torch.load(out / "last.pt", weights_only=True)
+    assert (saved["format"], saved["version"], saved["finished"]) == (STATE_FORMAT, 2, 8)
+
+
+def test_environment_and_recorder_state_continue_bitwise():
+    """VecCrowdEnv / EpisodeRecorder state dicts taken mid-episode, loaded into fresh objects
+    built the same way, step and record exactly as the originals (random goal draws too)."""
+    env_cfg = EnvConfig()
+    a = VecCrowdEnv(3, "5H", env_cfg)
+    a.reset([0, 1, 2], phase="train")
+    rec_a = EpisodeRecorder(3, env_cfg, test_phase=False)
+    rec_a.start(np.arange(3), [0, 1, 2], a.seeds, a.pos[:, 0], a.theta)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        rec_a.record(a.step(rng.integers(0, len(a.action_set), 3)))
+    b, rec_b = VecCrowdEnv(3, "5H", env_cfg), EpisodeRecorder(3, env_cfg, test_phase=False)
+    b.load_state_dict({k: torch.from_numpy(v) if isinstance(v, np.ndarray) else v
+                       for k, v in a.state_dict().items()})
+    rec_b.load_state_dict(rec_a.state_dict())
+    for _ in range(120):
+        actions = rng.integers(0, len(a.action_set), 3)
+        ra, rb = a.step(actions), b.step(actions)
+        assert np.array_equal(ra.reward, rb.reward) and np.array_equal(ra.robot_pos, rb.robot_pos)
+        assert rec_a.record(ra) == rec_b.record(rb)
+    assert np.array_equal(a.goal, b.goal) and a.rngs[1].random_sample() == b.rngs[1].random_sample()
+    with pytest.raises(ValueError, match="state 'pos' has shape"):
+        VecCrowdEnv(2, "5H", env_cfg).load_state_dict(a.state_dict())
+    with pytest.raises(ValueError, match="EpisodeRecorder state lacks 'rewards'"):
+        rec_b.load_state_dict({})
+
+
+def test_epsilon_greedy_draws_once_per_env_then_once_per_explorer():
+    greedy = np.array([3, 3, 3, 3])
+    rng, twin = np.random.default_rng(5), np.random.default_rng(5)
+    actions = epsilon_greedy(greedy.copy(), np.array([0.0, 1.0, 0.0, 1.0]), rng, 81)
+    assert actions[0] == actions[2] == 3
+    u = twin.random(4)
+    assert (u[[1, 3]] < 1.0).all() and list(actions[[1, 3]]) == list(twin.integers(0, 81, 2))
+    assert rng.random() == twin.random()  # the same number of draws
+    before = rng.bit_generator.state
+    assert list(epsilon_greedy(greedy.copy(), 0.0, rng, 81)) == [3, 3, 3, 3]
+    twin.random(4)
+    assert rng.bit_generator.state == twin.bit_generator.state != before

@@ -52,184 +52,42 @@ every `checkpoint_every` episodes).
 from __future__ import annotations
 
 import gc
-import json
-import multiprocessing
-import os
-import signal
-import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
 import torch
-from torch import nn
 from tqdm import tqdm
 
-from herdrl.learn.updates import BACKWARDS, make_update, squeeze_frames
+from herdrl.learn.config import (  # noqa: F401 - TrainConfig's home; imported from here too
+    RESUME_OVERRIDES,
+    TRAIN_CASES_PER_SEED,
+    TrainConfig,
+    check_resume_overrides,
+    max_train_seed,
+    saved_config,
+)
+from herdrl.learn.replay import ReplayBuffer
+from herdrl.learn.run_folder import (
+    LOG_COLUMNS,
+    VAL_COLUMNS,
+    RunFolder,
+    TrainingState,
+    load_training_state,
+)
+from herdrl.learn.updates import make_update
+from herdrl.learn.validation import (  # noqa: F401 - benchmarks import validation_summary here
+    Validations,
+    acting_policy,
+    validation_summary,
+)
 from herdrl.models import FRAMES, METHODS, build_model
-from herdrl.policies.checkpoints import FORMAT, load_torch_file, save_checkpoint
-from herdrl.policies.observation import ObservationSpec, current_rows
-from herdrl.policies.value_policy import FrameStackValuePolicy, ValuePolicy
-from herdrl.sim.config import TRAIN_CASE_CAPACITY, EnvConfig, Scenario
+from herdrl.policies.observation import current_rows
+from herdrl.policies.value_policy import ValuePolicy, epsilon_greedy
+from herdrl.sim.config import EnvConfig, Scenario
 from herdrl.sim.env import VecCrowdEnv
-from herdrl.sim.metrics import GAMMA, EpisodeRecorder, summarize
-from herdrl.sim.rollout import run_episodes
-from herdrl.util.atomic import atomic_write
-from herdrl.util.provenance import git_revision, package_versions
-
-TRAIN_CASES_PER_SEED = 1_000_000
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    """Everything that defines a run (the paper's / the authors' defaults, reference §10)."""
-
-    method: str = "her-drl"
-    scenario: str = "5H2O"
-    seed: int = 0
-    episodes: int | None = None  # None: 10,000 single-robot, 15,000 multi-robot
-    num_envs: int = 16
-    profile: str = "paper"
-    gamma: float = GAMMA
-    learning_rate: float = 1e-3
-    batch_size: int = 100
-    batches_per_episode: int = 50
-    capacity: int = 100_000
-    epsilon_start: float = 0.5
-    epsilon_end: float = 0.1
-    epsilon_decay_episodes: int = 4000
-    target_update_episodes: int = 500
-    val_every: int = 500
-    val_cases: int = 100
-    log_every: int = 100
-    checkpoint_every: int = 100
-    mask_terminal: bool = True
-    backward: str = "auto"  # herdrl.learn.updates: "fused" (else "kernel") for HeR/HoR under "auto"
-    val_workers: int = 1  # validate in a second process (0: in this one); same results
-    threads: int = 1
-    env: EnvConfig = field(default_factory=EnvConfig)
-
-    def __post_init__(self) -> None:
-        sc = Scenario.parse(self.scenario)
-        object.__setattr__(self, "scenario", str(sc))
-        if self.episodes is None:
-            object.__setattr__(self, "episodes", 15_000 if sc.multi_robot else 10_000)
-        for name in ("episodes", "num_envs", "batch_size", "capacity", "val_every", "log_every",
-                     "checkpoint_every", "target_update_episodes", "threads"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"TrainConfig.{name} must be >= 1, got {getattr(self, name)}")
-        if self.episodes >= TRAIN_CASES_PER_SEED:
-            raise ValueError(f"at most {TRAIN_CASES_PER_SEED - 1} episodes per seed")
-        if not 0 <= self.seed <= max_train_seed(self.episodes):
-            raise ValueError(f"TrainConfig.seed must be in 0..{max_train_seed(self.episodes)} "
-                             f"(training cases run out), got {self.seed}")
-        if not 1 <= self.val_cases <= 1000:
-            raise ValueError(f"val_cases must be in 1..1000, got {self.val_cases}")
-        if self.val_workers not in (0, 1):
-            raise ValueError(f"TrainConfig.val_workers must be 0 or 1, got {self.val_workers}")
-        if self.backward not in BACKWARDS:
-            raise ValueError(f"TrainConfig.backward must be one of {BACKWARDS}, "
-                             f"got {self.backward!r}")
-
-    @property
-    def variant(self) -> str:
-        return "multi" if Scenario.parse(self.scenario).multi_robot else "single"
-
-    def epsilon(self, episode: int) -> float:
-        if episode >= self.epsilon_decay_episodes:
-            return self.epsilon_end
-        frac = episode / self.epsilon_decay_episodes
-        return self.epsilon_start + (self.epsilon_end - self.epsilon_start) * frac
-
-    def train_case(self, episode: int) -> int:
-        return self.seed * TRAIN_CASES_PER_SEED + episode
-
-
-def max_train_seed(episodes: int) -> int:
-    """The largest seed whose training cases k * 10^6 + e, e < episodes, all exist."""
-    return (TRAIN_CASE_CAPACITY - episodes) // TRAIN_CASES_PER_SEED
-
-
-class ReplayBuffer:
-    """Ring buffer of (s, r, terminal, s') with the TD target y kept beside each transition.
-
-    states / next_states: (capacity, F, M, D) float32 (F = 1, or 3 stacked frames for ST2).
-    """
-
-    def __init__(self, capacity: int, frame_shape: tuple[int, ...]):
-        self.capacity = capacity
-        self.states = torch.zeros((capacity, *frame_shape))
-        self.next_states = torch.zeros((capacity, *frame_shape))
-        self.rewards = torch.zeros(capacity)
-        self.terminal = torch.zeros(capacity)
-        self.targets = torch.zeros(capacity)
-        self.position = 0  # next slot to write
-        self.size = 0
-        self.stale_from = 0  # slots written since the last target computation start here
-        self.stale = 0
-
-    def push(self, states, rewards, terminal, next_states) -> None:
-        n = states.shape[0]
-        idx = (self.position + torch.arange(n)) % self.capacity
-        self.states[idx] = states
-        self.next_states[idx] = next_states
-        self.rewards[idx] = rewards
-        self.terminal[idx] = terminal
-        if self.stale == 0:
-            self.stale_from = self.position
-        self.stale = min(self.stale + n, self.capacity)
-        self.position = (self.position + n) % self.capacity
-        self.size = min(self.size + n, self.capacity)
-
-    @torch.no_grad()
-    def refresh_targets(self, target_net: nn.Module, discount: float, mask: bool,
-                        everything: bool = False, chunk: int = 4096) -> None:
-        """y = r + discount * V_target(s') * (1 - terminal) for the stale (or all) slots."""
-        if everything:
-            idx = torch.arange(self.size)
-        else:
-            idx = (self.stale_from + torch.arange(self.stale)) % self.capacity
-        for part in idx.split(chunk) if len(idx) else ():  # nothing stale: no forward at all
-            value = target_net(squeeze_frames(self.next_states[part]))
-            keep = 1.0 - self.terminal[part] if mask else 1.0
-            self.targets[part] = self.rewards[part] + discount * value * keep
-        self.stale = 0
-
-    def state_dict(self) -> dict:
-        n = self.size
-        return {"states": self.states[:n].clone(), "next_states": self.next_states[:n].clone(),
-                "rewards": self.rewards[:n].clone(), "terminal": self.terminal[:n].clone(),
-                "targets": self.targets[:n].clone(), "position": self.position, "size": n,
-                "stale_from": self.stale_from, "stale": self.stale}
-
-    def load_state_dict(self, state: dict) -> None:
-        n = state["size"]
-        for name in ("states", "next_states", "rewards", "terminal", "targets"):
-            getattr(self, name)[:n] = state[name]
-        self.position, self.size = state["position"], n
-        self.stale_from, self.stale = state["stale_from"], state["stale"]
-
-
-def _write_csv(path: Path, rows: list[dict]) -> None:
-    def write(fh):
-        text = ",".join(rows[0]) + "\n" + "".join(
-            ",".join(_fmt(v) for v in row.values()) + "\n" for row in rows)
-        fh.write(text.encode())
-    if rows:
-        atomic_write(path, write)
-
-
-def _fmt(value) -> str:
-    return f"{value:.6g}" if isinstance(value, float) else str(value)
-
-
-LOG_COLUMNS = ("episode", "total_reward", "average_return", "discomfort_steps", "nav_time",
-               "steps", "success_rate", "collision_rate", "timeout_rate", "epsilon", "loss",
-               "wall_time_s")
-VAL_COLUMNS = ("episode", "success_rate", "collision_rate", "timeout_rate", "nav_time",
-               "average_return", "total_reward", "best")
+from herdrl.sim.metrics import EpisodeRecord, EpisodeRecorder
 
 
 def authors_log_row(records) -> dict:
@@ -250,48 +108,6 @@ def authors_log_row(records) -> dict:
     }
 
 
-def acting_policy(cfg: TrainConfig, model: nn.Module) -> ValuePolicy:
-    """The greedy lookahead policy of `model` with the run's observation profile (frame
-    stacks for ST2): what training acts with and validation evaluates."""
-    spec = ObservationSpec(cfg.profile, multi=(cfg.variant == "multi"),
-                           category=not cfg.method.endswith("-nocate"))
-    cls = FrameStackValuePolicy if FRAMES.get(cfg.method, 1) > 1 else ValuePolicy
-    return cls(model, spec, name=cfg.method)
-
-
-def _worker_init(parent_pid: int) -> None:
-    """The validation process dies with the trainer, even a SIGKILLed one (a forked worker
-    holds its own copy of the task pipe, so it would otherwise wait forever)."""
-    if sys.platform.startswith("linux"):
-        import ctypes
-
-        PR_SET_PDEATHSIG = 1
-        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL))
-    if os.getppid() != parent_pid:  # the trainer died before prctl took effect
-        os._exit(0)
-    # Ctrl-C reaches the whole process group: the trainer handles it (one line, exit 130) and
-    # shuts this process down; here it would only print a traceback
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    # one thread: it has the second core to itself, and a forked child must not enter the
-    # OpenMP pool its parent may have started (--threads > 1)
-    torch.set_num_threads(1)
-    torch.set_flush_denormal(True)
-
-
-def validation_summary(cfg: TrainConfig, state_dict: dict) -> dict:
-    """Greedy episodes of the given weights on validation cases 0..val_cases-1 (seeds 10..):
-    the summary of herdrl.sim.metrics. Runs in the validation process (or in the trainer's, with
-    its thread settings)."""
-    sc = Scenario.parse(cfg.scenario)
-    model = build_model(cfg.method, cfg.variant, sc.humans, sc.other_robots)
-    model.load_state_dict(state_dict)
-    model.eval()
-    records = run_episodes(acting_policy(cfg, model), cfg.scenario, range(cfg.val_cases),
-                           phase="val", num_envs=min(100, cfg.val_cases), config=cfg.env,
-                           progress=False)
-    return summarize(records, cfg.env)
-
-
 class Trainer:
     """One run. `run()` trains until `config.episodes` episodes have finished; `save()` /
     `Trainer.resume()` checkpoint and restore everything, so a resumed run continues exactly
@@ -300,6 +116,7 @@ class Trainer:
     def __init__(self, config: TrainConfig, out_dir: Path, progress: bool = True):
         self.cfg = cfg = config
         self.out = Path(out_dir)
+        self.folder = RunFolder(self.out)
         self.progress = progress
         torch.set_num_threads(cfg.threads)
         torch.set_flush_denormal(True)  # denormals slowed Adam's kernel ~6x (README, Training)
@@ -328,158 +145,61 @@ class Trainer:
         self.best_return = -np.inf
         self.best_episode = -1
         self.wall_before = 0.0  # training wall time spent before this process (resumed runs)
-        self.window: list = []  # records finished since the last log row
+        self.window: list[EpisodeRecord] = []  # records finished since the last log row
         self.window_losses: list[float] = []
         self.log_rows: list[dict] = []
         self.val_rows: list[dict] = []
+        self.validations = Validations(cfg, cfg.val_workers)
         self._scratch = build_model(cfg.method, cfg.variant, sc.humans, sc.other_robots)
-        self._pending: list[list] = []  # [episode, weights, future] of unrecorded validations
-        self._pool: ProcessPoolExecutor | None = None
         self._bar = None
         self.saved_episode: int | None = None  # episode count in the last last.pt written
-
-    # ---------------------------------------------------------------- learning
-    def update(self) -> float:
-        """One Adam step on a minibatch of stored transitions; returns its loss."""
-        buf = self.buffer
-        n = min(self.cfg.batch_size, buf.size)
-        return self.learner.step_rows(buf.states, buf.targets, self.rng.integers(0, buf.size, n))
-
-    def _learn_after_episode(self) -> None:
-        cfg = self.cfg
-        self.buffer.refresh_targets(self.target, self.discount, cfg.mask_terminal)
-        losses = [self.update() for _ in range(cfg.batches_per_episode)]
-        self.window_losses.append(float(np.mean(losses)))
-        if self.finished % cfg.target_update_episodes == 0:
-            self.target.load_state_dict(self.model.state_dict())
-            self.buffer.refresh_targets(self.target, self.discount, cfg.mask_terminal,
-                                        everything=True)
-
-    # ---------------------------------------------------------------- acting
-    def _rows_now(self) -> torch.Tensor:
-        """(E, M, D) rotated current states of all environments."""
-        return current_rows(self.env.observe(), self.spec)
-
-    def _act(self) -> np.ndarray:
-        state, look = self.env.observe(), self.env.lookahead()
-        actions = self.policy.values(state, look).argmax(dim=1).numpy().astype(np.int64)
-        explore = self.rng.random(self.cfg.num_envs) < self.epsilon
-        if explore.any():
-            actions[explore] = self.rng.integers(0, len(self.env.action_set), explore.sum())
-        return actions
-
-    def _start(self, env_ids: np.ndarray) -> None:
-        """Start the next episodes (in number order) in env_ids."""
-        episodes = self.started + np.arange(len(env_ids))
-        cases = [self.cfg.train_case(int(e)) for e in episodes]
-        self.env.reset(cases, phase="train", env_ids=env_ids)
-        self.recorder.start(env_ids, episodes, self.env.seeds[env_ids], self.env.pos[:, 0],
-                            self.env.theta)
-        self.epsilon[env_ids] = [self.cfg.epsilon(int(e)) for e in episodes]
-        self.running[env_ids] = True
-        self.policy.reset(env_ids)
-        rows = self._rows_now()[env_ids]
-        self.history[env_ids] = rows[:, None].expand(-1, self.frames, -1, -1)
-        self.started += len(env_ids)
-
-    # ---------------------------------------------------------------- validation, logs
-    def validate(self) -> None:
-        """Validate the current weights: a snapshot goes to the validation process (or is
-        validated here, val_workers = 0); `_collect` records the results in episode order."""
-        snapshot = {k: v.detach().clone() for k, v in self.model.state_dict().items()}
-        future = self._pool.submit(validation_summary, self.cfg, snapshot) if self._pool else None
-        self._pending.append([self.finished, snapshot, future])
-        if future is None:
-            self._collect(wait=True)
-
-    def _collect(self, wait: bool = False) -> None:
-        """Record the validations that have finished (all of them if `wait`), oldest first."""
-        while self._pending:
-            episode, snapshot, future = self._pending[0]
-            if future is None:
-                summary = validation_summary(self.cfg, snapshot)
-            elif wait or future.done():
-                summary = future.result()
-            else:
-                return
-            self._pending.pop(0)
-            best = summary["average_return"] > self.best_return
-            if best:
-                self.best_return, self.best_episode = summary["average_return"], episode
-                self._scratch.load_state_dict(snapshot)
-                save_checkpoint(self.out / "best.pt", self._scratch, self._meta(episode))
-            self.val_rows.append({"episode": episode, **{
-                k: summary[k] for k in VAL_COLUMNS[1:-1]}, "best": int(best)})
-            _write_csv(self.out / "val_log.csv", self.val_rows)
-            if self._bar is not None:
-                self._bar.set_postfix(val_sr=f"{summary['success_rate']:.2f}",
-                                      best=f"{self.best_return:.3f}")
-
-    def _meta(self, episode: int) -> dict:
-        sc = Scenario.parse(self.cfg.scenario)
-        return {"method": self.cfg.method, "variant": self.cfg.variant, "humans": sc.humans,
-                "other_robots": sc.other_robots, "profile": self.cfg.profile,
-                "source": f"herdrl train ({_shown_path(self.out)})", "train_seed": self.cfg.seed,
-                "episode": episode, "val_average_return": float(self.best_return),
-                "git": git_revision()}
-
-    def wall_time(self) -> float:
-        return self.wall_before + (time.perf_counter() - self._clock)
-
-    def _log_row(self) -> None:
-        row = {"episode": self.finished, **authors_log_row(self.window),
-               "epsilon": self.cfg.epsilon(self.finished - 1),
-               "loss": float(np.mean(self.window_losses)), "wall_time_s": self.wall_time()}
-        self.log_rows.append({k: row[k] for k in LOG_COLUMNS})
-        _write_csv(self.out / "train_log.csv", self.log_rows)
-        self.window, self.window_losses = [], []
 
     # ---------------------------------------------------------------- the loop
     def run(self) -> None:
         """Train to cfg.episodes; validations run beside training in a forked process."""
-        if self.cfg.val_workers:
-            context = multiprocessing.get_context(
-                "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn")
-            self._pool = ProcessPoolExecutor(1, mp_context=context, initializer=_worker_init,
-                                             initargs=(os.getpid(),))
-            for entry in self._pending:  # restored from last.pt: validate them again
-                entry[2] = self._pool.submit(validation_summary, self.cfg, entry[1])
+        self.validations.open()
         try:
             self._run()
         finally:
-            if self._pool is not None:
-                self._pool.shutdown(cancel_futures=True)
-                self._pool = None
+            self.validations.close()
 
     def _run(self) -> None:
-        cfg = self.cfg
+        """The training loop: the schedule of the module docstring, top to bottom."""
+        cfg, env, buffer = self.cfg, self.env, self.buffer
         gc.freeze()  # the long-lived objects built so far need no more cyclic-GC passes
         self._clock = time.perf_counter()
-        self._write_config()
-        if not self.val_rows and not self._pending:
+        self.folder.write_config(cfg, env.action_set, self.finished)
+        if not self.val_rows and not self.validations.pending:
             self.validate()  # episode 0, like the authors
         if self.history is None:  # a fresh run (a resumed one restores all of this)
-            self.history = torch.zeros((cfg.num_envs, *self.buffer.states.shape[1:]))
+            self.history = torch.zeros((cfg.num_envs, *buffer.states.shape[1:]))
             self._start(np.arange(min(cfg.num_envs, cfg.episodes)))
         bar = self._bar = tqdm(total=cfg.episodes, initial=self.finished, unit="ep",
                                smoothing=0.02, disable=not self.progress,
                                desc=f"{cfg.method} {cfg.scenario} seed {cfg.seed}")
         while self.finished < cfg.episodes:
-            res = self.env.step(self._act())
+            res = env.step(self._act())  # epsilon-greedy on r(s, a) + discount * V(s'_a)
+            # store (s_t, r_t, terminal_t, s_t+1) of every environment that stepped
             stepped = np.flatnonzero(res.active & self.running)
             nxt = self.history.roll(-1, dims=1)
-            nxt[:, -1] = self._rows_now()
-            self.buffer.push(self.history[stepped],
-                             torch.from_numpy(res.reward[stepped].astype(np.float32)),
-                             torch.from_numpy(res.terminated[stepped].astype(np.float32)),
-                             nxt[stepped])
+            nxt[:, -1] = current_rows(env.observe(), self.spec)
+            buffer.push(self.history[stepped],
+                        torch.from_numpy(res.reward[stepped].astype(np.float32)),
+                        torch.from_numpy(res.terminated[stepped].astype(np.float32)), nxt[stepped])
             self.history = nxt
             checkpoint_due = False
             for e, record in self.recorder.record(res):  # finished episodes, env order
                 self.running[e] = False
                 self.finished += 1
                 self.window.append(record)
-                self._learn_after_episode()
+                # learn: TD targets of the new transitions, then the minibatch steps
+                buffer.refresh_targets(self.target, self.discount, cfg.mask_terminal)
+                losses = [self.update() for _ in range(cfg.batches_per_episode)]
+                self.window_losses.append(float(np.mean(losses)))
+                if self.finished % cfg.target_update_episodes == 0:
+                    self.target.load_state_dict(self.model.state_dict())
+                    buffer.refresh_targets(self.target, self.discount, cfg.mask_terminal,
+                                           everything=True)
                 bar.update(1)
                 if self.finished % cfg.log_every == 0:
                     self._log_row()
@@ -497,124 +217,125 @@ class Trainer:
         bar.close()
         self._bar = None
 
-    # ---------------------------------------------------------------- persistence
-    def _write_config(self) -> None:
-        """config.json: written when the run starts; a resume appends (episode, git hash)."""
-        path = self.out / "config.json"
-        if path.exists() and self.finished > 0:
-            info = json.loads(path.read_text())
-            info.setdefault("resumed", []).append({"episode": self.finished,
-                                                   "git": git_revision()})
-            atomic_write(path, lambda fh: fh.write((json.dumps(info, indent=2) + "\n").encode()))
-            return
-        info = {"train": asdict(self.cfg), "profile": self.cfg.profile,
-                "action_set": f"{len(self.env.action_set)} actions "
-                              f"({'holonomic' if self.env.action_set.holonomic else 'unicycle'})",
-                "git": git_revision(), "versions": {**package_versions(),
-                                                    "torch": torch.__version__},
-                "inferred_choices": "see herdrl/learn/train.py module docstring"}
-        atomic_write(path, lambda fh: fh.write((json.dumps(info, indent=2) + "\n").encode()))
+    # ---------------------------------------------------------------- acting, learning
+    def _act(self) -> np.ndarray:
+        """(E,) action ids: greedy on Q(s, a), uniformly random with each env's epsilon."""
+        state, look = self.env.observe(), self.env.lookahead()
+        actions = self.policy.values(state, look).argmax(dim=1).numpy().astype(np.int64)
+        return epsilon_greedy(actions, self.epsilon, self.rng, len(self.env.action_set))
 
+    def update(self) -> float:
+        """One Adam step on a minibatch of stored transitions; returns its loss."""
+        buf = self.buffer
+        n = min(self.cfg.batch_size, buf.size)
+        return self.learner.step_rows(buf.states, buf.targets, self.rng.integers(0, buf.size, n))
+
+    def _start(self, env_ids: np.ndarray) -> None:
+        """Start the next episodes (in number order) in env_ids."""
+        episodes = self.started + np.arange(len(env_ids))
+        cases = [self.cfg.train_case(int(e)) for e in episodes]
+        self.env.reset(cases, phase="train", env_ids=env_ids)
+        self.recorder.start(env_ids, episodes, self.env.seeds[env_ids], self.env.pos[:, 0],
+                            self.env.theta)
+        self.epsilon[env_ids] = [self.cfg.epsilon(int(e)) for e in episodes]
+        self.running[env_ids] = True
+        self.policy.reset(env_ids)
+        rows = current_rows(self.env.observe(), self.spec)[env_ids]
+        self.history[env_ids] = rows[:, None].expand(-1, self.frames, -1, -1)
+        self.started += len(env_ids)
+
+    # ---------------------------------------------------------------- validation, logs
+    def validate(self) -> None:
+        """Validate the current weights: a snapshot goes to the validation process (or is
+        validated here, val_workers = 0); `_collect` records the results in episode order."""
+        self.validations.submit(self.finished, self.model)
+        if self.validations.pool is None:
+            self._collect(wait=True)
+
+    def _collect(self, wait: bool = False) -> None:
+        """Record the validations that have finished (all of them if `wait`), oldest first:
+        a val_log.csv row each, and best.pt when one beats the best average return so far."""
+        for episode, weights, summary in self.validations.results(wait):
+            best = summary["average_return"] > self.best_return
+            if best:
+                self.best_return, self.best_episode = summary["average_return"], episode
+                self._scratch.load_state_dict(weights)
+                self.folder.write_best(self._scratch, self.cfg, episode, self.best_return)
+            self.val_rows.append({"episode": episode, **{
+                k: summary[k] for k in VAL_COLUMNS[1:-1]}, "best": int(best)})
+            self.folder.write_val_log(self.val_rows)
+            if self._bar is not None:
+                self._bar.set_postfix(val_sr=f"{summary['success_rate']:.2f}",
+                                      best=f"{self.best_return:.3f}")
+
+    def wall_time(self) -> float:
+        return self.wall_before + (time.perf_counter() - self._clock)
+
+    def _log_row(self) -> None:
+        row = {"episode": self.finished, **authors_log_row(self.window),
+               "epsilon": self.cfg.epsilon(self.finished - 1),
+               "loss": float(np.mean(self.window_losses)), "wall_time_s": self.wall_time()}
+        self.log_rows.append({k: row[k] for k in LOG_COLUMNS})
+        self.folder.write_train_log(self.log_rows)
+        self.window, self.window_losses = [], []
+
+    # ---------------------------------------------------------------- persistence
     def save(self) -> None:
-        """Write last.pt atomically: everything needed to continue exactly from here. The new
-        file is written beside the old one and renamed over it once complete (herdrl.util.atomic),
-        so a crash while saving keeps the previous last.pt: at most one interval is lost."""
-        state = {
-            "config": asdict(self.cfg), "model": self.model.state_dict(),
-            "target": self.target.state_dict(), "optimizer": self.optimizer.state_dict(),
-            "buffer": self.buffer.state_dict(), "numpy_rng": self.rng.bit_generator.state,
-            "torch_rng": torch.get_rng_state(), "env": self.env, "recorder": self.recorder,
-            "epsilon": self.epsilon, "running": self.running, "history": self.history,
-            "started": self.started, "finished": self.finished,
-            "best_return": self.best_return, "best_episode": self.best_episode,
-            "wall_time": self.wall_time(), "window": self.window,
-            "window_losses": self.window_losses, "log_rows": self.log_rows,
-            "val_rows": self.val_rows, "policy_state": _policy_state(self.policy),
-            "pending_validations": [(ep, snap) for ep, snap, _ in self._pending],
-        }
-        atomic_write(self.out / "last.pt", lambda fh: torch.save(state, fh))
+        """Write last.pt atomically: everything needed to continue exactly from here
+        (herdrl.learn.run_folder.TrainingState). A crash while saving keeps the previous
+        last.pt: at most one interval is lost."""
+        self.folder.save_state(TrainingState(
+            config=asdict(self.cfg), model=self.model.state_dict(),
+            target=self.target.state_dict(), optimizer=self.optimizer.state_dict(),
+            buffer=self.buffer.state_dict(), numpy_rng=self.rng.bit_generator.state,
+            torch_rng=torch.get_rng_state(), env=self.env.state_dict(),
+            recorder=self.recorder.state_dict(), policy=_policy_memory(self.policy),
+            epsilon=self.epsilon, running=self.running, history=self.history,
+            started=self.started, finished=self.finished, best_return=float(self.best_return),
+            best_episode=self.best_episode, wall_time=self.wall_time(),
+            window=[record.as_row() for record in self.window],
+            window_losses=list(self.window_losses), log_rows=self.log_rows,
+            val_rows=self.val_rows, pending_validations=self.validations.snapshots()))
         self.saved_episode = self.finished
 
     @classmethod
-    def resume(cls, out_dir: Path, progress: bool = True, state: dict | None = None,
+    def resume(cls, out_dir: Path, progress: bool = True, state: TrainingState | None = None,
                **overrides) -> Trainer:
         """The trainer saved in out_dir/last.pt (or `state`, from load_training_state). best.pt,
         train_log.csv and val_log.csv are rewritten from it as training goes on. `overrides`
         replace settings that change no result (RESUME_OVERRIDES: threads, val_workers,
         checkpoint_every) for the resumed process."""
-        out_dir = Path(out_dir)
-        unknown = set(overrides) - set(RESUME_OVERRIDES)
-        if unknown:
-            raise ValueError(f"a resumed run keeps its settings; only {RESUME_OVERRIDES} may "
-                             f"change, not {sorted(unknown)}")
+        folder = RunFolder(out_dir)
+        check_resume_overrides(overrides)
         if state is None:
-            state = load_training_state(out_dir / "last.pt")
-        for stale in out_dir.glob(".*.tmp"):  # a write cut short by a kill; the file it was
-            stale.unlink()  # replacing is intact
-        cfg_dict = dict(state["config"])
-        cfg_dict["env"] = _env_config(cfg_dict["env"])
-        cfg_dict.setdefault("backward", "autograd")  # runs saved before the kernel existed
-        cfg_dict.update(overrides)
-        trainer = cls(TrainConfig(**cfg_dict), out_dir, progress)
-        trainer.model.load_state_dict(state["model"])
-        trainer.target.load_state_dict(state["target"])
-        trainer.optimizer.load_state_dict(state["optimizer"])
-        trainer.buffer.load_state_dict(state["buffer"])
-        trainer.rng.bit_generator.state = state["numpy_rng"]
-        torch.set_rng_state(state["torch_rng"])
-        for name in ("env", "recorder", "epsilon", "running", "history", "started", "finished",
-                     "best_return", "best_episode", "window", "window_losses", "log_rows",
-                     "val_rows"):
-            setattr(trainer, name, state[name])
-        trainer.wall_before = state["wall_time"]
-        trainer._pending = [[ep, snap, None] for ep, snap in state.get("pending_validations", [])]
-        trainer.policy.__dict__.update(state["policy_state"])
+            state = folder.load_state()
+        folder.remove_interrupted_writes()
+        trainer = cls(saved_config(state.config, **overrides), folder.path, progress)
+        trainer.model.load_state_dict(state.model)
+        trainer.target.load_state_dict(state.target)
+        trainer.optimizer.load_state_dict(state.optimizer)
+        trainer.buffer.load_state_dict(state.buffer)
+        trainer.rng.bit_generator.state = state.numpy_rng
+        torch.set_rng_state(state.torch_rng)
+        trainer.env.load_state_dict(state.env)
+        trainer.recorder.load_state_dict(state.recorder)
+        trainer.policy.__dict__.update(state.policy)
+        trainer.epsilon, trainer.running = state.epsilon, state.running
+        trainer.history = state.history
+        trainer.started, trainer.finished = state.started, state.finished
+        trainer.best_return, trainer.best_episode = state.best_return, state.best_episode
+        trainer.wall_before = state.wall_time
+        trainer.window = [EpisodeRecord(**row) for row in state.window]
+        trainer.window_losses = list(state.window_losses)
+        trainer.log_rows, trainer.val_rows = state.log_rows, state.val_rows
+        trainer.validations.restore(state.pending_validations)
         trainer.saved_episode = trainer.finished
         return trainer
 
 
-# Settings a resumed run may change: they change no result, only the speed or the resume points.
-RESUME_OVERRIDES = ("threads", "val_workers", "checkpoint_every")
-_STATE_KEYS = ("config", "model", "target", "optimizer", "buffer", "numpy_rng", "torch_rng",
-               "env", "recorder", "finished", "started", "wall_time", "policy_state")
-
-
-def load_training_state(path: Path) -> dict:
-    """The contents of a last.pt (our own file: unpickled with weights_only=False, so only a
-    torch zip file is opened). A missing, empty, truncated or foreign file is one ValueError
-    (FileNotFoundError if missing) naming the file and the reason."""
-    state = load_torch_file(path, weights_only=False, what="herdrl training state")
-    if isinstance(state, dict) and state.get("format") == FORMAT:
-        raise ValueError(f"{path} is a model checkpoint (like best.pt), not a herdrl training "
-                         "state (last.pt)")
-    missing = [k for k in _STATE_KEYS if k not in state] if isinstance(state, dict) else None
-    if missing is None or missing:
-        raise ValueError(f"{path} is not a herdrl training state (last.pt)"
-                         + (f": it lacks {', '.join(missing[:3])}{', ...' * (len(missing) > 3)}"
-                            if missing else ""))
-    return state
-
-
-def _shown_path(path: Path) -> str:
-    """The run folder as checkpoints record it: relative to the project (data/runs/...) or the
-    working directory when inside them, else its last three parts (<scenario>/<method>/seed<k>),
-    never the machine's absolute path (herdrl.util.paths)."""
-    from herdrl.util.paths import portable_path
-
-    return portable_path(Path(path).resolve(), tail=3)
-
-
-def _policy_state(policy: ValuePolicy) -> dict:
+def _policy_memory(policy: ValuePolicy) -> dict:
     """The acting policy's per-env memory (the ST2 frame history; nothing for others)."""
     return {k: v for k, v in vars(policy).items() if k in ("_prev_pos", "_prev_vel", "_fresh")}
-
-
-def _env_config(d: dict) -> EnvConfig:
-    from herdrl.sim.config import RewardConfig
-
-    d = dict(d)
-    d["reward"] = RewardConfig(**d["reward"])
-    return EnvConfig(**d)
 
 
 def default_run_dir(method: str, scenario: str, seed: int) -> Path:
@@ -672,7 +393,7 @@ def train_cli(args) -> int:
             state = load_training_state(last)
         except (ValueError, FileNotFoundError) as exc:
             raise ValueError(f"argument --resume: {exc}") from None
-        _check_resume_options(args, out, state["config"])
+        _check_resume_options(args, out, state.config)
         overrides = {name: _given(args, name) for name in _PROCESS_OPTIONS
                      if _given(args, name) is not None}
         trainer = Trainer.resume(out, progress=not args.no_progress, state=state, **overrides)

@@ -61,9 +61,20 @@ class ValuePolicy:
         self.last_values = q
         actions = q.argmax(dim=1).numpy().astype(np.int64)
         if self.epsilon > 0:
-            explore = self.rng.random(actions.shape[0]) < self.epsilon
-            actions[explore] = self.rng.integers(0, q.shape[1], explore.sum())
+            epsilon_greedy(actions, self.epsilon, self.rng, q.shape[1])
         return actions
+
+
+def epsilon_greedy(actions: np.ndarray, epsilon, rng: np.random.Generator,
+                   num_actions: int) -> np.ndarray:
+    """Replace, in place, each of the (E,) greedy action ids by a uniform random one with
+    probability epsilon (a number, or one per environment); returns `actions`. The draws: one
+    U[0,1) per environment, then one integer in [0, num_actions) per exploring environment, in
+    environment order (none when no environment explores). The trainer explores with it."""
+    explore = rng.random(actions.shape[0]) < epsilon
+    if explore.any():
+        actions[explore] = rng.integers(0, num_actions, explore.sum())
+    return actions
 
 
 class FrameStackValuePolicy(ValuePolicy):

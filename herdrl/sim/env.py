@@ -337,3 +337,52 @@ class VecCrowdEnv:
             self.goal[e, idx] = new
             self.vel[e, idx] = 0.0
             self.reach_count[e, i] = 0
+
+    # ------------------------------------------------------------------ checkpoints
+    STATE_ARRAYS = ("pos", "vel", "goal", "theta", "time", "steps", "done", "reach_count",
+                    "seeds")
+
+    def state_dict(self) -> dict:
+        """What changes while the environments run, as plain data (a trainer's last.pt keeps
+        it): copies of the STATE_ARRAYS, each environment's RandomState as a dict (key, pos,
+        has_gauss, cached_gaussian; None before its first reset) and the next autoreset case.
+        What built the environments (scenario, config, action set) is not in it: load it into
+        environments built the same way. The ORCA cache is left out (a function of the rest)."""
+        rngs = []
+        for rng in self.rngs:
+            if rng is None:
+                rngs.append(None)
+                continue
+            _, key, pos, has_gauss, cached = rng.get_state()
+            rngs.append({"key": key.copy(), "pos": int(pos), "has_gauss": int(has_gauss),
+                         "cached_gaussian": float(cached)})
+        return {**{name: getattr(self, name).copy() for name in self.STATE_ARRAYS},
+                "rngs": rngs, "next_train_case": int(self._next_train_case)}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Continue from `state_dict()`'s result (arrays may be numpy arrays or CPU tensors):
+        the next steps draw and move exactly as those of the environments it came from."""
+        missing = [k for k in (*self.STATE_ARRAYS, "rngs", "next_train_case") if k not in state]
+        if missing:
+            raise ValueError(f"VecCrowdEnv state lacks {', '.join(missing)}")
+        for name in self.STATE_ARRAYS:
+            value, current = np.asarray(state[name]), getattr(self, name)
+            if value.shape != current.shape:
+                raise ValueError(f"VecCrowdEnv state '{name}' has shape {value.shape}, but these "
+                                 f"{self.num_envs} {self.scenario} environments have "
+                                 f"{current.shape}")
+            current[...] = value
+        if len(state["rngs"]) != self.num_envs:
+            raise ValueError(f"VecCrowdEnv state holds {len(state['rngs'])} random states for "
+                             f"{self.num_envs} environments")
+        self.rngs = [None if s is None else _random_state(s) for s in state["rngs"]]
+        self._next_train_case = int(state["next_train_case"])
+        self._agent_action_cache = None
+
+
+def _random_state(state: dict) -> np.random.RandomState:
+    """A RandomState in the state VecCrowdEnv.state_dict recorded."""
+    rng = np.random.RandomState()
+    rng.set_state(("MT19937", np.asarray(state["key"]).astype(np.uint32), int(state["pos"]),
+                   int(state["has_gauss"]), float(state["cached_gaussian"])))
+    return rng

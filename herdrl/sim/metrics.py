@@ -158,6 +158,27 @@ class EpisodeRecorder:
             mean_abs_accel=float(self.acc_sum[e] / steps),
             mean_abs_jerk=float(self.jerk_sum[e] / max(steps - 1, 1)))
 
+    def _state_arrays(self) -> tuple[str, ...]:
+        return ("rewards", "case", "seed", "recording", *self._zero, "min_sep", "min_other",
+                "last_pos", "last_vel", "last_acc", "last_theta")
+
+    def state_dict(self) -> dict:
+        """The running accumulators as plain data (copies of its arrays, by name): what a
+        trainer's last.pt keeps of the episodes in progress. The settings it was built with
+        (config, gamma, test_phase) are not in it: load it into a recorder built the same way."""
+        return {name: getattr(self, name).copy() for name in self._state_arrays()}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Continue recording from `state_dict()`'s result (numpy arrays or CPU tensors)."""
+        for name in self._state_arrays():
+            if name not in state:
+                raise ValueError(f"EpisodeRecorder state lacks '{name}'")
+            value, current = np.asarray(state[name]), getattr(self, name)
+            if value.shape != current.shape:
+                raise ValueError(f"EpisodeRecorder state '{name}' has shape {value.shape}, but "
+                                 f"this recorder has {current.shape}")
+            current[...] = value
+
 
 def summarize(records: list[EpisodeRecord], config: EnvConfig | None = None) -> dict:
     """Aggregate metrics of reference §11 (keys named as in the paper's tables) plus extras."""

@@ -1,0 +1,110 @@
+"""The settings of one training run (`TrainConfig`), and how a saved run's settings come back.
+
+Seed k's episode e trains on case k * 10^6 + e of phase "train" (herdrl.learn.train's module
+docstring, choice 7), so a seed's episodes and its seed number are bounded together.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from herdrl.learn.updates import BACKWARDS
+from herdrl.sim.config import TRAIN_CASE_CAPACITY, EnvConfig, RewardConfig, Scenario
+from herdrl.sim.metrics import GAMMA
+
+TRAIN_CASES_PER_SEED = 1_000_000
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything that defines a run (the paper's / the authors' defaults, reference §10)."""
+
+    method: str = "her-drl"
+    scenario: str = "5H2O"
+    seed: int = 0
+    episodes: int | None = None  # None: 10,000 single-robot, 15,000 multi-robot
+    num_envs: int = 16
+    profile: str = "paper"
+    gamma: float = GAMMA
+    learning_rate: float = 1e-3
+    batch_size: int = 100
+    batches_per_episode: int = 50
+    capacity: int = 100_000
+    epsilon_start: float = 0.5
+    epsilon_end: float = 0.1
+    epsilon_decay_episodes: int = 4000
+    target_update_episodes: int = 500
+    val_every: int = 500
+    val_cases: int = 100
+    log_every: int = 100
+    checkpoint_every: int = 100
+    mask_terminal: bool = True
+    backward: str = "auto"  # herdrl.learn.updates: "fused" (else "kernel") for HeR/HoR under "auto"
+    val_workers: int = 1  # validate in a second process (0: in this one); same results
+    threads: int = 1
+    env: EnvConfig = field(default_factory=EnvConfig)
+
+    def __post_init__(self) -> None:
+        sc = Scenario.parse(self.scenario)
+        object.__setattr__(self, "scenario", str(sc))
+        if self.episodes is None:
+            object.__setattr__(self, "episodes", 15_000 if sc.multi_robot else 10_000)
+        for name in ("episodes", "num_envs", "batch_size", "capacity", "val_every", "log_every",
+                     "checkpoint_every", "target_update_episodes", "threads"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"TrainConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if self.episodes >= TRAIN_CASES_PER_SEED:
+            raise ValueError(f"at most {TRAIN_CASES_PER_SEED - 1} episodes per seed")
+        if not 0 <= self.seed <= max_train_seed(self.episodes):
+            raise ValueError(f"TrainConfig.seed must be in 0..{max_train_seed(self.episodes)} "
+                             f"(training cases run out), got {self.seed}")
+        if not 1 <= self.val_cases <= 1000:
+            raise ValueError(f"val_cases must be in 1..1000, got {self.val_cases}")
+        if self.val_workers not in (0, 1):
+            raise ValueError(f"TrainConfig.val_workers must be 0 or 1, got {self.val_workers}")
+        if self.backward not in BACKWARDS:
+            raise ValueError(f"TrainConfig.backward must be one of {BACKWARDS}, "
+                             f"got {self.backward!r}")
+
+    @property
+    def variant(self) -> str:
+        return "multi" if Scenario.parse(self.scenario).multi_robot else "single"
+
+    def epsilon(self, episode: int) -> float:
+        if episode >= self.epsilon_decay_episodes:
+            return self.epsilon_end
+        frac = episode / self.epsilon_decay_episodes
+        return self.epsilon_start + (self.epsilon_end - self.epsilon_start) * frac
+
+    def train_case(self, episode: int) -> int:
+        return self.seed * TRAIN_CASES_PER_SEED + episode
+
+
+def max_train_seed(episodes: int) -> int:
+    """The largest seed whose training cases k * 10^6 + e, e < episodes, all exist."""
+    return (TRAIN_CASE_CAPACITY - episodes) // TRAIN_CASES_PER_SEED
+
+
+# Settings a resumed run may change: they change no result, only the speed or the resume points.
+RESUME_OVERRIDES = ("threads", "val_workers", "checkpoint_every")
+
+
+def check_resume_overrides(overrides: dict) -> None:
+    """A ValueError unless every name in `overrides` is one of RESUME_OVERRIDES."""
+    unknown = set(overrides) - set(RESUME_OVERRIDES)
+    if unknown:
+        raise ValueError(f"a resumed run keeps its settings; only {RESUME_OVERRIDES} may "
+                         f"change, not {sorted(unknown)}")
+
+
+def saved_config(saved: dict, **overrides) -> TrainConfig:
+    """The TrainConfig of a saved run (asdict of it, as last.pt keeps it), with `overrides`
+    (RESUME_OVERRIDES only) applied. A run saved before the learning-step choice existed
+    trained with autograd."""
+    check_resume_overrides(overrides)
+    settings = dict(saved)
+    env = dict(settings["env"])
+    env["reward"] = RewardConfig(**env["reward"])
+    settings["env"] = EnvConfig(**env)
+    settings.setdefault("backward", "autograd")
+    settings.update(overrides)
+    return TrainConfig(**settings)
