@@ -609,6 +609,46 @@ def describe(plan: Plan, evaluation: Evaluation) -> tuple[list[str], list[Run]]:
     return lines, todo
 
 
+def _best_validation(folder: Path) -> tuple[int | None, float | None]:
+    """(episode, validation average return) of the checkpoint best.pt holds (val_log.csv)."""
+    try:
+        with (folder / "val_log.csv").open(newline="") as fh:
+            best = [r for r in csv.DictReader(fh) if r.get("best") == "1"]
+    except (OSError, csv.Error):
+        return None, None
+    if not best:
+        return None, None
+    return int(float(best[-1]["episode"])), float(best[-1]["average_return"])
+
+
+def runs_table(plan: Plan) -> str:
+    """Markdown: every run of the plan with where it stands, its training wall time (from
+    train_log.csv: this process's and every resumed one's) and its best validation; totals
+    below. What `python -m herdrl campaign PLAN --table FILE` writes."""
+    lines = ["| run | profile | state | episodes | training wall time | s / 1000 episodes "
+             "| best validation (episode: average return) |",
+             "|---|---|---|---:|---:|---:|---|"]
+    finished, wall_total = 0, 0.0
+    for run in plan.runs:
+        status = run_status(run, check_lock=False)
+        wall = status.wall_s
+        if status.state == "finished":
+            finished += 1
+            wall_total += wall or 0.0
+        episode, ret = _best_validation(run.folder)
+        rate = status.seconds_per_episode
+        lines.append(
+            f"| {run.scenario} {run.method} seed {run.seed} | {run.profile} | {status.state} "
+            f"| {status.episode} / {status.total} "
+            f"| {_duration(wall) if wall else '–'} | {f'{1000 * rate:.0f}' if rate else '–'} "
+            f"| {f'{episode}: {ret:.4f}' if episode is not None else '–'} |")
+    lines += ["", f"{finished} of {len(plan.runs)} runs finished; their training took "
+              f"{_duration(wall_total) if wall_total else '0s'} of wall time in all. Wall times "
+              "are measured on the machine that trained the run (here: 2 cores, often with a "
+              "second run or other work beside it); a resumed run adds up its processes."]
+    return "\n".join(lines) + "\n"
+
+
 def _needs_work(run: Run, evaluation: Evaluation) -> bool:
     if run_status(run, check_lock=False).state != "finished":
         return True
@@ -844,6 +884,13 @@ def _campaign_cli(args) -> int:
                   cpus=args.slurm_cpus, mem_gb=args.slurm_mem_gb,
                   setup=tuple(args.slurm_setup),
                   extra=tuple(_key_value(kv) for kv in args.slurm_param))
+    if args.table is not None:
+        from herdrl.util.atomic import atomic_write_text
+
+        atomic_write_text(args.table, f"### Runs of {Path(plan.path).as_posix()}\n\n"
+                          + runs_table(plan))
+        print(f"wrote {args.table}")
+        return 0
     if args.dry_run:
         lines, todo = describe(plan, evaluation)
         print(f"{plan.path}: {len(plan.runs)} runs (dry run: nothing is submitted)")

@@ -196,6 +196,9 @@ def build_parser() -> argparse.ArgumentParser:
                       help="list the runs and where each stands; submit nothing (with "
                            "--cluster slurm: print the sbatch script too)")
     camp.add_argument("--no-eval", action="store_true", help="train only, evaluate nothing")
+    camp.add_argument("--table", default=None, metavar="FILE",
+                      help="write a Markdown table of the runs (state, training wall time, best "
+                           "validation) to FILE and exit; submits nothing")
     camp.add_argument("--no-wait", action="store_true",
                       help="SLURM: submit the job array and return (run the campaign again to "
                            "watch the jobs still queued or running; they are not resubmitted)")

@@ -301,3 +301,27 @@ def test_a_tiny_campaign_killed_and_resumed(tmp_path, monkeypatch):
                                                                "test0-1.json"))
     assert len(entries) == 2
     assert [campaign.missing_evaluations(r, plan.evaluation) for r in plan.runs] == [[], []]
+
+
+def test_the_runs_table_reports_state_wall_time_and_best_validation(tmp_path, capsys):
+    plan_file = tmp_path / "p.toml"
+    plan_file.write_text('runs_dir = "runs"\n[[group]]\nscenario = "3H1O"\n'
+                         'methods = ["her-drl", "hor-drl"]\nseeds = [0, 1]\n')
+    plan = read_plan(plan_file)
+    done, partial = plan.runs[0], plan.runs[1]
+    _write(done.folder, 15_000, train=[(7500, 1800.0), (15_000, 3725.0)], best=True)
+    (done.folder / "val_log.csv").write_text(
+        "episode,average_return,best\n0,-0.1,1\n7500,0.7,1\n15000,0.69,0\n")
+    _write(partial.folder, 15_000, train=[(3000, 600.0)], last=True)
+    table = campaign.runs_table(plan)
+    rows = [line for line in table.splitlines() if line.startswith("| 3H1O")]
+    assert len(rows) == 4
+    assert rows[0] == ("| 3H1O her-drl seed 0 | paper | finished | 15000 / 15000 | 1h02m "
+                       "| 248 | 7500: 0.7000 |")
+    assert rows[1] == (f"| 3H1O {partial.method} seed {partial.seed} | paper | partial "
+                       "| 3000 / 15000 | 10m00s | 200 | – |")
+    assert rows[2].endswith("| not started | 0 / 15000 | – | – | – |")
+    assert "1 of 4 runs finished; their training took 1h02m" in table
+    out = tmp_path / "runs.md"
+    assert main(["campaign", str(plan_file), "--table", str(out)]) == 0
+    assert out.read_text().endswith(table)

@@ -210,3 +210,33 @@ def test_save_keeps_outputs_with_the_authors_curves(tmp_path):
         assert written == expect, message
     assert "kept paper_figures/training_curves_multi" in message
     assert "authors her-drl" in message and str(tmp_path) not in message
+
+
+def test_several_seeds_of_a_method_become_a_band(tmp_path):
+    from matplotlib.collections import PolyCollection
+
+    from herdrl.repro.learning_curves import seed_bands
+
+    for seed, rows in ((0, 30), (1, 30), (2, 25)):  # seed 2 is still training
+        folder = write_run(tmp_path, seed=seed)
+        log = pd.read_csv(folder / "train_log.csv").head(rows)
+        log["total_reward"] += 0.1 * seed  # seeds that differ
+        log.to_csv(folder / "train_log.csv", index=False)
+    write_run(tmp_path, method="hor-drl", seed=0)
+    runs = find_runs(tmp_path)
+    bands, singles = seed_bands(runs, ["total_reward", "success_rate"])
+    assert [b.method for b in bands] == ["her-drl"] and [r.method for r in singles] == ["hor-drl"]
+    band = bands[0]
+    assert band.seeds == [0, 1, 2] and list(band.episode) == list(range(100, 2501, 100))
+    base = -0.2 + 1.7 * np.linspace(0, 1, 30)[:25]
+    np.testing.assert_allclose(band.low["total_reward"], base)
+    np.testing.assert_allclose(band.high["total_reward"], base + 0.2)
+    np.testing.assert_allclose(band.mean["total_reward"], base + 0.1)
+    fig = plot_training_curves("multi", runs, {})
+    reward = fig.axes[0]
+    assert sum(isinstance(c, PolyCollection) for c in reward.collections) == 1
+    assert len(reward.lines) == 2  # the band's mean and the single hor-drl run
+    labels = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert "ours her-drl, mean of seeds 0, 1, 2 (band: min-max)" in labels
+    assert not any(label.startswith("ours her-drl seed") for label in labels)
+    plt.close(fig)

@@ -255,6 +255,41 @@ def _smooth(values: pd.Series, window: int) -> pd.Series:
     return values.rolling(window, min_periods=1).mean() if window > 1 else values
 
 
+@dataclass
+class SeedBand:
+    """Several seeds' curves of one method: on the episodes every seed logged, the mean and
+    the band from the lowest to the highest seed."""
+
+    method: str
+    seeds: list[int]
+    episode: pd.Series
+    mean: dict  # column -> pd.Series
+    low: dict
+    high: dict
+
+
+def seed_bands(runs: list[Run], columns) -> tuple[list[SeedBand], list[Run]]:
+    """Methods with two or more runs become bands (on their shared episodes); the others stay
+    single runs. Returns (bands, single runs)."""
+    by_method: dict[str, list[Run]] = {}
+    for run in runs:
+        by_method.setdefault(run.method, []).append(run)
+    bands, singles = [], []
+    for method, group in by_method.items():
+        if len(group) < 2:
+            singles += group
+            continue
+        frames = [r.train.set_index("episode") for r in group]
+        shared = sorted(set.intersection(*(set(f.index) for f in frames)))
+        cols = [c for c in columns if all(c in f.columns for f in frames)]
+        stack = {c: pd.concat([f.loc[shared, c] for f in frames], axis=1) for c in cols}
+        bands.append(SeedBand(method, [r.seed for r in group], pd.Series(shared),
+                              {c: s.mean(axis=1).reset_index(drop=True) for c, s in stack.items()},
+                              {c: s.min(axis=1).reset_index(drop=True) for c, s in stack.items()},
+                              {c: s.max(axis=1).reset_index(drop=True) for c, s in stack.items()}))
+    return bands, singles
+
+
 def plot_training_curves(variant: str, runs: list[Run], authors: dict[str, pd.DataFrame], *,
                          smooth: int = 1, authors_note: str | None = None):
     """One figure for `variant`: the five data.txt quantities and the success rate against
@@ -263,9 +298,11 @@ def plot_training_curves(variant: str, runs: list[Run], authors: dict[str, pd.Da
     full colour when we have no run yet. Returns the matplotlib Figure."""
     import matplotlib.pyplot as plt
     from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
 
     runs = [r for r in runs if r.variant == variant]
     ours_methods = {r.method for r in runs}
+    bands, singles = seed_bands(runs, [q for q, _ in QUANTITIES] + ["success_rate"])
     fig, axes = plt.subplots(2, 3, figsize=(14, 7.6))
     axes = axes.ravel()
     for ax, (col, label) in zip(axes, QUANTITIES):
@@ -275,14 +312,20 @@ def plot_training_curves(variant: str, runs: list[Run], authors: dict[str, pd.Da
             ax.plot(curve["episode"], _smooth(curve[col], smooth), color=method_colour(method),
                     lw=0.8 if background else 1.2, alpha=0.3 if background else 0.9,
                     ls="--" if paired else "-", zorder=1 if background else 2)
-        for run in runs:
+        for run in singles:
             ax.plot(run.train["episode"], _smooth(run.train[col], smooth),
                     color=method_colour(run.method), lw=1.6, zorder=3)
+        for band in bands:
+            _draw_band(ax, band, col, smooth)
         ax.set_ylabel(label, fontsize=9)
     sr = axes[len(QUANTITIES)]
     has_sr = False
+    for band in bands:
+        if "success_rate" in band.mean:
+            _draw_band(sr, band, "success_rate", smooth)
+            has_sr = True
     for run in runs:
-        if "success_rate" in run.train.columns:
+        if "success_rate" in run.train.columns and run in singles:
             sr.plot(run.train["episode"], _smooth(run.train["success_rate"], smooth),
                     color=method_colour(run.method), lw=1.6, zorder=3)
             has_sr = True
@@ -315,10 +358,14 @@ def plot_training_curves(variant: str, runs: list[Run], authors: dict[str, pd.Da
     handles = []
     for method in sorted(set(authors) | ours_methods, key=_method_rank):
         colour = method_colour(method)
-        for run in (r for r in runs if r.method == method):
+        for run in (r for r in singles if r.method == method):
             handles.append(Line2D([], [], color=colour, lw=1.6,
                                   label=f"{run.label} ({int(run.train['episode'].max())} "
                                         "episodes)"))
+        for band in (b for b in bands if b.method == method):
+            handles.append(Patch(facecolor=colour, alpha=0.25, edgecolor=colour,
+                                 label=f"ours {method}, mean of seeds "
+                                       f"{', '.join(map(str, band.seeds))} (band: min-max)"))
         if method in authors:
             paired = method in ours_methods
             handles.append(Line2D([], [], color=colour, ls="--" if paired else "-",
@@ -347,6 +394,13 @@ def plot_training_curves(variant: str, runs: list[Run], authors: dict[str, pd.Da
     rows = (len(handles) + 5) // 6 if handles else 0
     fig.tight_layout(rect=(0, 0.035 * rows + 0.01, 1, top))
     return fig
+
+
+def _draw_band(ax, band: SeedBand, col: str, smooth: int) -> None:
+    colour = method_colour(band.method)
+    ax.fill_between(band.episode, _smooth(band.low[col], smooth),
+                    _smooth(band.high[col], smooth), color=colour, alpha=0.22, lw=0, zorder=2.5)
+    ax.plot(band.episode, _smooth(band.mean[col], smooth), color=colour, lw=1.6, zorder=3)
 
 
 def final_means(variant: str, runs: list[Run], authors: dict[str, pd.DataFrame],
