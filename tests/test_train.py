@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import csv
+import datetime
 import hashlib
 import json
 import os
@@ -20,8 +21,9 @@ import torch
 from torch import nn
 
 from herdrl import cli
+from herdrl.learn.config import saved_config
 from herdrl.learn.replay import ReplayBuffer
-from herdrl.learn.run_folder import STATE_FORMAT
+from herdrl.learn.run_folder import STATE_FORMAT, load_training_state
 from herdrl.learn.train import TrainConfig, Trainer
 from herdrl.models import relational_fused
 from herdrl.policies.value_policy import epsilon_greedy
@@ -432,6 +434,9 @@ def test_resume_without_a_checkpoint_says_it_starts_from_scratch(tmp_path, capsy
     ("truncated", ("is not a readable herdrl training state (truncated or corrupt: its zip "
                   "archive cannot be read)")),
     ("best.pt", "is a model checkpoint (like best.pt), not a herdrl training state (last.pt)"),
+    ("foreign", ("is not a readable herdrl training state (it holds pickled Python objects "
+                 "that a weights-only load refuses, e.g. datetime.date)")),
+    ("version 3", "is a herdrl training state of version 3; this code reads versions 1 to 2"),
 ])
 def test_a_last_pt_that_does_not_load_is_one_line(finished_run, tmp_path, capsys, damage,
                                                   reason):
@@ -439,9 +444,15 @@ def test_a_last_pt_that_does_not_load_is_one_line(finished_run, tmp_path, capsys
     shutil.copytree(finished_run, out)
     last = out / "last.pt"
     data = last.read_bytes()
-    last.write_bytes({"empty": b"", "garbage": bytes(range(256)) * 4,
-                      "truncated": data[:len(data) // 2],
-                      "best.pt": (out / "best.pt").read_bytes()}[damage])
+    if damage in ("foreign", "version 3"):  # a torch file, but not one this code wrote
+        payload = torch.load(last, weights_only=True)
+        payload.update({"foreign": {"when": datetime.date(2026, 1, 1)},
+                        "version 3": {"version": 3}}[damage])
+        torch.save(payload, last)
+    else:
+        last.write_bytes({"empty": b"", "garbage": bytes(range(256)) * 4,
+                          "truncated": data[:len(data) // 2],
+                          "best.pt": (out / "best.pt").read_bytes()}[damage])
     before = _snapshot(out)
     code, stdout, err = _train_main(capsys, "--out", str(out), "--resume")
     assert code == 2 and stdout == ""
@@ -582,3 +593,16 @@ def test_epsilon_greedy_draws_once_per_env_then_once_per_explorer():
     assert list(epsilon_greedy(greedy.copy(), 0.0, rng, 81)) == [3, 3, 3, 3]
     twin.random(4)
     assert rng.bit_generator.state == twin.bit_generator.state != before
+
+
+@pytest.mark.parametrize("case", sorted(p.name for p in LEGACY.iterdir() if p.is_dir()))
+def test_a_straight_run_trains_as_the_code_before_the_subpackages(tmp_path, case):
+    """The same settings trained from scratch give the old code's logs and final weights."""
+    cfg = saved_config(load_training_state(LEGACY / case / "last.pt").config)
+    trainer = Trainer(cfg, tmp_path, progress=False)
+    trainer.run()
+    expected = LEGACY / case / "expected"
+    assert log_rows(tmp_path) == log_rows(expected)
+    assert log_rows(tmp_path, "val_log.csv") == log_rows(expected, "val_log.csv")
+    assert weights_digest(trainer.model.state_dict()) == json.loads(
+        (expected / "expected.json").read_text())["final_weights"]

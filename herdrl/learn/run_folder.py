@@ -184,8 +184,9 @@ def load_training_state(path: Path) -> TrainingState:
                          "state (last.pt)")
     current = isinstance(payload, dict) and payload.get("format") == STATE_FORMAT
     if current and payload.get("version") != STATE_VERSION:
-        raise ValueError(f"{path}: unsupported herdrl training state version "
-                         f"{payload.get('version')!r} (this code reads {STATE_VERSION} and 1)")
+        raise ValueError(f"{path} is a herdrl training state of version "
+                         f"{payload.get('version')!r}; this code reads versions 1 to "
+                         f"{STATE_VERSION}")
     keys = [f.name for f in fields(TrainingState)] if current else LEGACY_KEYS
     missing = [k for k in keys if k not in payload] if isinstance(payload, dict) else None
     if missing is None or missing or not (current or _legacy_objects(payload)):

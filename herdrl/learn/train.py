@@ -2,7 +2,7 @@
 
     python -m herdrl train --policy her-drl --scenario 5H2O --seed 0
 
-One loop (CleanRL's dqn.py is the model): `num_envs` environments step together; every step
+One loop, `Trainer._run` (CleanRL's dqn.py is the model): `num_envs` environments step together; every step
 the robot acts greedily on Q(s, a) = r(s, a) + gamma^(dt v_pref) V(s'_a) over the 81 actions
 (one batched forward over envs x actions) or, with probability epsilon, uniformly at random.
 Each transition (rotated state s_t, reward r_t, terminal flag, rotated s_{t+1}) enters a ring
@@ -47,7 +47,9 @@ Inferred choices (the authors released no trainer; reference §10 lists what is 
 Outputs in the run folder: config.json, train_log.csv (every 100 episodes: the authors'
 data.txt columns plus SR/CR/TO, epsilon, loss, wall time), val_log.csv, best.pt, last.pt (the
 resume point: model, target, optimizer, replay buffer, RNG states, counters; written atomically
-every `checkpoint_every` episodes).
+every `checkpoint_every` episodes). Beside the loop: herdrl/learn/config.py (TrainConfig),
+replay.py (the buffer), validation.py (the validation process, results in episode order),
+run_folder.py (the files, and the declared state last.pt holds).
 """
 from __future__ import annotations
 
