@@ -20,7 +20,8 @@ from herdrl.models import build_model, relational_fused
 from herdrl.models.relational_kernel import RelationalKernel
 
 needs_sgemm = pytest.mark.skipif(not relational_fused.fused_available(),
-                                 reason="this torch build exports no BLAS sgemm_ (the fused "
+                                 reason="the fused step is off here: no BLAS sgemm_, or its "
+                                        "fence found a bit that differs (the fused "
                                         "step is for x86-64 Linux wheels)")
 
 # (method, variant, humans, other robots): both graphs, both layouts, the nocate rows, a
@@ -199,7 +200,7 @@ def test_inference_goes_through_the_compiled_forward_and_tracks_the_weights(
 @pytest.mark.parametrize("backward", ["autograd", "kernel", "fused"])
 def test_a_step_on_replay_rows_is_the_step_on_the_gathered_batch(backward):
     if backward == "fused" and not relational_fused.fused_available():
-        pytest.skip("this torch build exports no BLAS sgemm_")
+        pytest.skip("the fused step is off here (relational_fused.fused_fence)")
     torch.manual_seed(0)
     model = build_model("her-drl", "multi", 5, 2)
     rows, plain = make_update(model, 1e-3, backward), make_update(copy.deepcopy(model), 1e-3,
@@ -246,13 +247,18 @@ def test_column_sums_follow_torchs_order(rows, cols):
 @pytest.mark.parametrize("missing", ["symbol", "disagrees"])
 def test_without_sgemm_the_fused_step_is_refused_and_auto_keeps_the_kernel(monkeypatch,
                                                                           missing):
+    monkeypatch.setattr(relational_fused, "_VERDICT", [])  # the fence runs again, for this test
     if missing == "symbol":
-        monkeypatch.setattr(relational_fused, "_HAVE_SGEMM", False)
+        monkeypatch.setattr(relational_fused, "HAVE_SGEMM", False)
+        monkeypatch.setattr(relational_fused, "SGEMM_MISSING", "libtorch_cpu.so exports no "
+                                                               "BLAS sgemm_")
+        why = "exports no BLAS sgemm_"
     else:  # the symbol exists but computes something else (e.g. an ILP64 BLAS)
-        monkeypatch.setattr(relational_fused, "_CHECKED", [False])
+        monkeypatch.setattr(relational_fused, "sgemm_agrees_with_torch", lambda: False)
+        why = "sgemm_ and torch.mm disagree"
     model = build_model("her-drl", "multi", 5, 2)
     assert type(make_update(model, 1e-3)) is KernelUpdate
-    with pytest.raises(ValueError, match="exports no BLAS sgemm_"):
+    with pytest.raises(ValueError, match=f"off in this process .*{why}"):
         make_update(build_model("her-drl", "multi", 5, 2), 1e-3, "fused")
     with torch.no_grad():  # inference falls back to the torch kernel too
         x, _ = batch(model)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from herdrl.models.flat_parameters import flatten_parameters, kernel_views
 from herdrl.models.graph_conv import RelationalValueNet
 from herdrl.models.relational_fused import (
     FusedRelational,
@@ -54,27 +55,6 @@ class AutogradUpdate(_RowsStep):
         return loss.detach()
 
 
-def flatten_parameters(model: nn.Module, order: list[str]) -> tuple[nn.Parameter, dict]:
-    """Move the parameters named in `order` (all of the model's, each once) into one flat buffer,
-    values kept, and return it as a Parameter whose .grad is a second flat buffer, with
-    name -> (offset, size). The module's parameters stay Parameters (views into the buffer)."""
-    params = dict(model.named_parameters())
-    if sorted(order) != sorted(params):
-        raise ValueError(f"order must list every parameter once: {sorted(params)}")
-    total = sum(params[n].numel() for n in order)
-    flat = nn.Parameter(torch.empty(total, dtype=params[order[0]].dtype))
-    flat.grad = torch.zeros_like(flat)
-    spans, offset = {}, 0
-    with torch.no_grad():
-        for name in order:
-            p, size = params[name], params[name].numel()
-            flat[offset:offset + size].copy_(p.reshape(-1))
-            p.data = flat.data[offset:offset + size].view_as(p)
-            spans[name] = (offset, size)
-            offset += size
-    return flat, spans
-
-
 class KernelUpdate(_RowsStep):
     def __init__(self, model: RelationalValueNet, lr: float):
         if not isinstance(model, RelationalValueNet):
@@ -83,16 +63,7 @@ class KernelUpdate(_RowsStep):
         self.model = model
         # rel_weight then root_weight of each conv: together one (2E, o*i) matrix
         self.flat, spans = flatten_parameters(model, parameter_order(model))
-        params = dict(model.named_parameters())
-        grads = {n: self.flat.grad[o:o + s].view_as(params[n]) for n, (o, s) in spans.items()}
-        stacked = {}
-        for c in ("conv1", "conv2"):
-            e, out, inp = params[f"{c}.rel_weight"].shape
-            start = spans[f"{c}.rel_weight"][0]
-            span = slice(start, start + 2 * e * out * inp)
-            stacked[c] = (self.flat.data[span].view(2 * e, out * inp),
-                          self.flat.grad[span].view(2 * e, out * inp))
-        self.kernel = RelationalKernel(model, grads, stacked)
+        self.kernel = RelationalKernel(model, *kernel_views(model, self.flat, spans))
         self.spans = spans
         self.optimizer = torch.optim.Adam([self.flat], lr=lr, fused=True)
 
@@ -122,7 +93,7 @@ class KernelUpdate(_RowsStep):
 
 class FusedUpdate(KernelUpdate):
     """KernelUpdate's parameter layout and Adam, with forward + backward as one compiled call
-    (herdrl.models.relational_fused)."""
+    (herdrl.models.relational_fused); refused (ValueError) where its fence failed."""
 
     def __init__(self, model: RelationalValueNet, lr: float):
         super().__init__(model, lr)
@@ -141,7 +112,9 @@ class FusedUpdate(KernelUpdate):
 
 def make_update(model: nn.Module, lr: float, backward: str = "auto"):
     """'fused' or 'kernel' (HeR/HoR only), 'autograd', or 'auto' = the fastest that exists
-    for the model: fused where this torch exports BLAS sgemm_, else kernel, else autograd."""
+    for the model: fused where `fused_available()` (the compiled step trains bit for bit like
+    the kernel in this process: relational_fused's fence, checked once; if not, one logged line
+    says why), else kernel, else autograd. 'fused' where the fence failed is a ValueError."""
     if backward not in BACKWARDS:
         raise ValueError(f"unknown backward {backward!r}; expected one of {BACKWARDS}")
     relational = isinstance(model, RelationalValueNet)

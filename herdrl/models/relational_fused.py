@@ -11,9 +11,12 @@ order (see `_col_sums`), so losses, gradients and values are the torch kernel's 
 a training run gives the same log whichever implementation it uses.
 
 Users: `herdrl.learn.updates.FusedUpdate` (training) and `RelationalValueNet.forward` without
-gradients (acting, validation, TD targets, evaluation), through `inference_value`.
-`fused_available()` says whether this torch build exports `sgemm_` (x86-64 Linux wheels, MKL);
-elsewhere both fall back to the torch kernel. tests/test_updates.py checks the bits.
+gradients (acting, validation, TD targets, evaluation), through `inference_value`. Both ask
+`fused_available()` first: once per process it trains the compiled step and the torch kernel
+side by side and compares every bit (`fused_fence`); where this torch build exports no `sgemm_`
+(only x86-64 Linux wheels, MKL, do) or any bit differs (another torch, CPU or BLAS), both fall
+back to the torch kernel, and one logged line says why. tests/test_updates.py and
+tests/test_fused_fence.py check the bits and the fallback.
 
 Buffers are 1-D float32 arrays in row-major order; `_gemm(ta, tb, m, n, k, a, b, c, beta)`
 computes c (m, n) = op(a) @ op(b) + beta * c, op(a) = a (m, k) or, if ta, a stored (k, m)
@@ -21,7 +24,9 @@ transposed; op(b) likewise with b stored (k, n) or (n, k).
 """
 from __future__ import annotations
 
+import logging
 import os
+import threading
 from typing import NamedTuple
 
 import llvmlite.binding as llvm
@@ -32,18 +37,22 @@ from numba import njit, types
 from herdrl.models.common import SELF_DIM, check_rows
 
 
-def _load_sgemm() -> bool:
+def _load_sgemm() -> str:
+    """Load libtorch_cpu.so into numba's symbol space; '' if it exports `sgemm_`, else why not."""
     lib = os.path.join(os.path.dirname(torch.__file__), "lib", "libtorch_cpu.so")
     if not os.path.exists(lib):
-        return False
+        return f"no {lib} (a torch build without libtorch_cpu.so)"
     try:
         llvm.load_library_permanently(lib)
-    except RuntimeError:
-        return False
-    return bool(llvm.address_of_symbol("sgemm_"))
+    except RuntimeError as e:
+        return f"{lib} could not be loaded ({e})"
+    if not llvm.address_of_symbol("sgemm_"):
+        return f"{lib} exports no BLAS sgemm_"
+    return ""
 
 
-_HAVE_SGEMM = _load_sgemm()
+SGEMM_MISSING = _load_sgemm()  # why the compiled code cannot call sgemm_, '' when it can
+HAVE_SGEMM = not SGEMM_MISSING
 # Fortran BLAS: every argument by pointer (transa, transb, m, n, k, alpha, a, lda, b, ldb,
 # beta, c, ldc); LP64 (32-bit) integers, as torch's MKL uses
 _sgemm = types.ExternalFunction("sgemm_", types.void(*([types.voidptr] * 13)))
@@ -73,21 +82,37 @@ class Plan(NamedTuple):
     multi_rows: np.ndarray  # int64: the blocks with more than one node
 
 
-_CHECKED: list[bool] = []
+_log = logging.getLogger(__name__)
+_VERDICT: list = []  # the fence's FenceResult, once computed
+_VERDICT_LOCK = threading.Lock()
+
+
+def fused_fence():
+    """The fence's verdict for this process (`fused_fence.check_fused_step`, run on the first
+    call, then cached): .ok, and .reason. When it is not ok, logs one warning saying why."""
+    with _VERDICT_LOCK:
+        if not _VERDICT:
+            # (imported here: the fence builds models, whose modules import this one)
+            from herdrl.models.fused_fence import check_fused_step
+
+            verdict = check_fused_step()
+            if not verdict.ok:
+                _log.warning("herdrl: the compiled HeR/HoR-DRL step is off in this process, "
+                             "the torch kernel runs instead: %s", verdict.reason)
+            _VERDICT.append(verdict)
+        return _VERDICT[0]
 
 
 def fused_available() -> bool:
-    """True if libtorch exports `sgemm_` and it computes what torch.mm computes (checked once
-    on a small product with every transpose combination, so an ILP64 or otherwise different
-    BLAS disables the fused code instead of giving wrong numbers)."""
-    if not _HAVE_SGEMM:
-        return False
-    if not _CHECKED:
-        _CHECKED.append(_sgemm_agrees_with_torch())
-    return _CHECKED[0]
+    """True if the compiled step may be used here: it trains bit for bit like the torch kernel
+    (checked once per process, see `fused_fence`)."""
+    return fused_fence().ok
 
 
-def _sgemm_agrees_with_torch() -> bool:
+def sgemm_agrees_with_torch() -> bool:
+    """A cheap first look (before the fence runs whole steps): sgemm_ called as `_gemm` calls
+    it gives torch.mm's product, with every transpose combination; an ILP64 or otherwise
+    different BLAS fails here."""
     g = torch.Generator().manual_seed(0)
     a, b = torch.randn(5, 3, generator=g), torch.randn(3, 4, generator=g)
     s = _scratch()
@@ -572,12 +597,16 @@ class FusedRelational:
 
     flat: a buffer the model's parameters are views into (herdrl.learn.updates.FusedUpdate), whose
     .grad receives the step's gradients; without it, `value(states, P)` takes the weights as
-    an argument (`inference_value` packs them per call)."""
+    an argument (`inference_value` packs them per call). require_fence=False skips asking
+    `fused_available()` (for the fence itself, which builds one before its verdict exists)."""
 
-    def __init__(self, model, spans: dict, flat: torch.Tensor | None = None):
-        if not fused_available():
-            raise ValueError("this torch build exports no BLAS sgemm_ that agrees with "
-                             "torch.mm; use backward='kernel'")
+    def __init__(self, model, spans: dict, flat: torch.Tensor | None = None, *,
+                 require_fence: bool = True):
+        if require_fence and not fused_available():
+            raise ValueError(f"the compiled step is off in this process "
+                             f"({fused_fence().reason}); use backward='kernel'")
+        if not HAVE_SGEMM:
+            raise ValueError(f"the compiled step cannot run: {SGEMM_MISSING}")
         self.model = model
         self.multi = model.variant == "multi"
         self.P = flat.detach().numpy() if flat is not None else None
