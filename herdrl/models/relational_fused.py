@@ -90,6 +90,8 @@ _VERDICT_LOCK = threading.Lock()
 def fused_fence():
     """The fence's verdict for this process (`fused_fence.check_fused_step`, run on the first
     call, then cached): .ok, and .reason. When it is not ok, logs one warning saying why."""
+    if _VERDICT:  # the cached verdict: no lock on the path every no-grad forward takes
+        return _VERDICT[0]
     with _VERDICT_LOCK:
         if not _VERDICT:
             # (imported here: the fence builds models, whose modules import this one)
