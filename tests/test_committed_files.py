@@ -35,6 +35,12 @@ def test_no_absolute_paths_in_committed_files():
     for path in _tracked():
         if path.suffix in TEXT:
             found = absolute_paths(path.read_text(encoding="utf-8", errors="replace"))
+        elif path.name == "last.pt":  # a training state (the legacy-resume fixture)
+            from herdrl.learn.run_folder import load_training_state
+
+            state = load_training_state(path)
+            found = absolute_paths(json.dumps([state.config, state.log_rows, state.val_rows,
+                                               state.window], default=str))
         elif path.suffix == ".pt":
             found = absolute_paths(json.dumps(read_checkpoint(path)["meta"]))
         else:
