@@ -35,3 +35,15 @@ def orca_fixtures(shared_dir: Path) -> Path:
     if not (path / "single_step.json").is_file():
         pytest.skip(f"RVO2 fixtures not found under {path}")
     return path
+
+
+@pytest.fixture
+def fresh_clone(monkeypatch, tmp_path):
+    """No checkpoint files and no ../shared, as on a user's fresh clone: the registry looks
+    into an empty folder (returned) and HERDRL_SHARED names a folder that does not exist."""
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    monkeypatch.setenv("HERDRL_AUTHORS_DIR", str(empty))
+    monkeypatch.setenv("HERDRL_RUNS_DIR", str(empty))
+    monkeypatch.setenv("HERDRL_SHARED", str(tmp_path / "no_shared"))
+    return empty

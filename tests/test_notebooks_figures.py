@@ -96,17 +96,6 @@ def assert_same_pixels(a: Path, b: Path) -> None:
     assert np.array_equal(mpimg.imread(a), mpimg.imread(b)), (a, b)
 
 
-@pytest.fixture
-def fresh_clone(monkeypatch, tmp_path):
-    """No checkpoints and no ../shared, as on a user's fresh clone."""
-    empty = tmp_path / "empty"
-    empty.mkdir()
-    monkeypatch.setenv("HERDRL_AUTHORS_DIR", str(empty))
-    monkeypatch.setenv("HERDRL_RUNS_DIR", str(empty))
-    monkeypatch.setenv("HERDRL_SHARED", str(tmp_path / "no_shared"))
-    return empty
-
-
 def test_trajectories_notebook_fresh_clone_redraws_the_committed_figure(
         tmp_path, kernel_name, fresh_clone):
     """The defaults on a fresh clone: every panel from the committed rollouts, the committed

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import csv
 import datetime
-import hashlib
+import importlib.util
 import json
 import os
 import pickle
@@ -513,15 +513,15 @@ def test_committed_timing_reruns_reproduce_the_committed_runs(rerun):
 LEGACY = ROOT / "tests" / "data" / "legacy_resume"
 
 
-def weights_digest(state_dict: dict) -> str:
-    """sha256 over tensor names, dtypes, shapes and bytes (as tests/data/legacy_resume/
-    make_fixtures.py computes it)."""
-    digest = hashlib.sha256()
-    for name in sorted(state_dict):
-        tensor = state_dict[name].detach().cpu().contiguous()
-        digest.update(f"{name}\0{tensor.dtype}\0{list(tensor.shape)}\0".encode())
-        digest.update(tensor.reshape(-1).view(torch.uint8).numpy().tobytes())
-    return digest.hexdigest()
+def _load_digest():
+    """weights_digest as the fixture's script computes it (tests/data/legacy_resume/digest.py)."""
+    spec = importlib.util.spec_from_file_location("legacy_digest", LEGACY / "digest.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.weights_digest
+
+
+weights_digest = _load_digest()
 
 
 @pytest.mark.parametrize("case", sorted(p.name for p in LEGACY.iterdir() if p.is_dir()))

@@ -136,16 +136,6 @@ def test_cache_round_trip_is_exact(tmp_path):
     assert tr.cached_entries(tmp_path) == [(key, path)]
 
 
-@pytest.fixture
-def fresh_clone(monkeypatch, tmp_path):
-    """No checkpoint files: the registry looks into empty folders."""
-    empty = tmp_path / "empty"
-    empty.mkdir()
-    monkeypatch.setenv("HERDRL_AUTHORS_DIR", str(empty))
-    monkeypatch.setenv("HERDRL_RUNS_DIR", str(empty))
-    return empty
-
-
 def _ours_here() -> bool:
     return (ROOT / "data" / "runs" / "5H" / "her-drl" / "seed0" / "best.pt").is_file()
 

@@ -23,7 +23,7 @@ from __future__ import annotations
 import json
 import shlex
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -65,18 +65,28 @@ class NotCached(LookupError):
 
 @dataclass(frozen=True)
 class CachedEntry:
+    """One cached evaluation: whose checkpoint it is (method, variant, source, seed) and the
+    cache key it is stored under (rc.CacheKey: scenario, settings, case range)."""
+
     method: str
     variant: str
     source: str
     seed: int | None
-    scenario: str
-    profile: str
-    backend: str
-    humans_after_goal: str
-    phase: str
-    first: int
-    cases: int
-    sha: str
+    key: rc.CacheKey
+
+    def __getattr__(self, name: str):
+        """The key's fields as the entry's own: e.scenario, e.humans_after_goal, e.first..."""
+        if name in _KEY_FIELDS:
+            return getattr(self.key, name)
+        raise AttributeError(f"{type(self).__name__!s} has no attribute {name!r}")
+
+    @property
+    def sha(self) -> str:
+        """The checkpoint's content hash (16 hex digits)."""
+        return self.key.checkpoint
+
+
+_KEY_FIELDS = frozenset(f.name for f in fields(rc.CacheKey))
 
 
 def _parse_index_key(ikey: str) -> tuple[str, str, str, int | None] | None:
@@ -115,9 +125,11 @@ def _entries_in(directory: Path) -> list[CachedEntry]:
                 continue
             if not path.with_suffix(".csv").is_file() or key.get("checkpoint") != sha:
                 continue
-            out.append(CachedEntry(*parsed, key["scenario"], key["profile"], key["backend"],
-                                   key["humans_after_goal"], key["phase"], int(key["first"]),
-                                   int(key["cases"]), sha))
+            try:
+                cache_key = rc.CacheKey(**{f: key[f] for f in _KEY_FIELDS if f in key})
+            except TypeError:  # a key without the fields CacheKey needs
+                continue
+            out.append(CachedEntry(*parsed, cache_key))
     return out
 
 

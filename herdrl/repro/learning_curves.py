@@ -36,7 +36,7 @@ from herdrl.policies.authors import AUTHORS_MODELS
 from herdrl.repro.figure_files import previous_table, relative, save_outputs
 from herdrl.sim.config import Scenario
 from herdrl.sim.variants import TRAIN_SCENARIO
-from herdrl.util.atomic import atomic_write_text
+from herdrl.util.atomic import write_texts_if_changed
 from herdrl.util.paths import ROOT
 
 log = logging.getLogger(__name__)
@@ -141,13 +141,7 @@ def write_cached_curves(variant: str, curves: dict[str, pd.DataFrame], sources: 
                  "one row per 100 training episodes, the all-zero first row dropped "
                  "(herdrl.repro.learning_curves.read_authors_curve); the files themselves are not "
                  "committed"}, indent=1, sort_keys=True) + "\n"
-    json_path = path.with_suffix(".json")
-    if path.is_file() and json_path.is_file() and path.read_text() == text \
-            and json_path.read_text() == meta:
-        return path, False
-    atomic_write_text(path, text)
-    atomic_write_text(json_path, meta)
-    return path, True
+    return path, write_texts_if_changed({path: text, path.with_suffix(".json"): meta})
 
 
 @dataclass

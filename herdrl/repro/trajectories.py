@@ -43,7 +43,7 @@ from herdrl.sim.config import EnvConfig, Scenario
 from herdrl.sim.env import VecCrowdEnv
 from herdrl.sim.metrics import EpisodeRecord
 from herdrl.sim.rollout import Step, run_episodes
-from herdrl.util.atomic import atomic_write_text
+from herdrl.util.atomic import write_texts_if_changed
 from herdrl.util.paths import ROOT
 
 ROBOT, HUMAN, OTHER_ROBOT = "robot", "human", "other_robot"
@@ -250,13 +250,8 @@ def write_cached(traj: Trajectory, key: RolloutKey, info: dict,
             "about": "per-step states of one episode of herdrl's simulator with this "
                      "checkpoint (herdrl.repro.trajectories.rollout_trajectory)"}
     text, meta_text = trajectory_csv(traj), _json_text(meta)
-    json_path = csv_path.with_suffix(".json")
-    if csv_path.is_file() and json_path.is_file() and csv_path.read_text() == text \
-            and json_path.read_text() == meta_text:
-        return csv_path, False
-    atomic_write_text(csv_path, text)
-    atomic_write_text(json_path, meta_text)
-    return csv_path, True
+    return csv_path, write_texts_if_changed({csv_path: text,
+                                             csv_path.with_suffix(".json"): meta_text})
 
 
 def read_cached(csv_path) -> tuple[Trajectory, dict]:

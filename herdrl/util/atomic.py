@@ -64,6 +64,17 @@ def atomic_write_text(path: Path | str, text: str) -> Path:
     return atomic_write(path, lambda fh: fh.write(data))
 
 
+def write_texts_if_changed(files: dict) -> bool:
+    """Write each {path: text} atomically, in order, unless every file already holds exactly
+    its text (then nothing is touched, so timestamps and git stay quiet). True if written."""
+    files = {Path(path): text for path, text in files.items()}
+    if all(path.is_file() and path.read_text() == text for path, text in files.items()):
+        return False
+    for path, text in files.items():
+        atomic_write_text(path, text)
+    return True
+
+
 @contextlib.contextmanager
 def atomic_path(path: Path | str) -> Iterator[Path]:
     """A temp path beside `path` for a writer that wants a file name; when the block ends

@@ -15,7 +15,6 @@ run, as its rerun tests promise. tests/test_train.py resumes the copies with tod
 from __future__ import annotations
 
 import csv
-import hashlib
 import json
 import shutil
 import sys
@@ -26,6 +25,9 @@ import torch
 
 from herdrl.train import TrainConfig, Trainer  # the module before the move
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from digest import weights_digest  # noqa: E402
+
 SAVED_AT = 4
 CASES = {"hor-drl_5H": {"method": "hor-drl", "scenario": "5H"}}
 COMMON = {"episodes": 8, "num_envs": 3, "batches_per_episode": 4, "val_every": 4,
@@ -34,14 +36,6 @@ COMMON = {"episodes": 8, "num_envs": 3, "batches_per_episode": 4, "val_every": 4
           "backward": "kernel", "val_workers": 0}
 
 
-def weights_digest(state_dict: dict) -> str:
-    """sha256 over the tensors' names, dtypes, shapes and bytes, in name order."""
-    digest = hashlib.sha256()
-    for name in sorted(state_dict):
-        tensor = state_dict[name].detach().cpu().contiguous()
-        digest.update(f"{name}\0{tensor.dtype}\0{list(tensor.shape)}\0".encode())
-        digest.update(tensor.reshape(-1).view(torch.uint8).numpy().tobytes())
-    return digest.hexdigest()
 
 
 def rows(path: Path) -> list[dict]:
