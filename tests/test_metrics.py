@@ -70,7 +70,7 @@ def test_recorder_on_a_hand_made_episode():
     for k, (pos, theta, reward, disc, dmin) in enumerate(steps):
         vel = (1.0, 0.0) if k < 3 else (0.0, 1.0)
         status = Status.TIMEOUT if k == 3 else Status.RUNNING
-        out += rec.record(FakeResult(1, robot_pos=[pos], robot_vel=[vel], robot_theta=[theta],
+        out += rec.add_step(FakeResult(1, robot_pos=[pos], robot_vel=[vel], robot_theta=[theta],
                                      reward=[reward], status=[status], discomfort=[disc],
                                      discomfort_count=[int(disc)], min_human_dist=[dmin]))
     (env_id, r), = out

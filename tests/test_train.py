@@ -564,7 +564,7 @@ def test_environment_and_recorder_state_continue_bitwise():
     rec_a.start(np.arange(3), [0, 1, 2], a.seeds, a.pos[:, 0], a.theta)
     rng = np.random.default_rng(0)
     for _ in range(5):
-        rec_a.record(a.step(rng.integers(0, len(a.action_set), 3)))
+        rec_a.add_step(a.step(rng.integers(0, len(a.action_set), 3)))
     b, rec_b = VecCrowdEnv(3, "5H", env_cfg), EpisodeRecorder(3, env_cfg, test_phase=False)
     b.load_state_dict({k: torch.from_numpy(v) if isinstance(v, np.ndarray) else v
                        for k, v in a.state_dict().items()})
@@ -573,7 +573,7 @@ def test_environment_and_recorder_state_continue_bitwise():
         actions = rng.integers(0, len(a.action_set), 3)
         ra, rb = a.step(actions), b.step(actions)
         assert np.array_equal(ra.reward, rb.reward) and np.array_equal(ra.robot_pos, rb.robot_pos)
-        assert rec_a.record(ra) == rec_b.record(rb)
+        assert rec_a.add_step(ra) == rec_b.add_step(rb)
     assert np.array_equal(a.goal, b.goal) and a.rngs[1].random_sample() == b.rngs[1].random_sample()
     with pytest.raises(ValueError, match="state 'pos' has shape"):
         VecCrowdEnv(2, "5H", env_cfg).load_state_dict(a.state_dict())

@@ -190,7 +190,7 @@ class Trainer:
                         torch.from_numpy(res.terminated[stepped].astype(np.float32)), nxt[stepped])
             self.history = nxt
             checkpoint_due = False
-            for e, record in self.recorder.record(res):  # finished episodes, env order
+            for e, record in self.recorder.add_step(res):  # finished episodes, env order
                 self.running[e] = False
                 self.finished += 1
                 self.window.append(record)

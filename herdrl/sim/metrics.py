@@ -113,7 +113,7 @@ class EpisodeRecorder:
         self.last_acc[env_ids] = 0.0
         self.last_theta[env_ids] = robot_theta[env_ids]
 
-    def record(self, res) -> list[tuple[int, EpisodeRecord]]:
+    def add_step(self, res) -> list[tuple[int, EpisodeRecord]]:
         """Add one `StepResult`; return (env id, record) of the episodes it finished."""
         a = res.active & self.recording
         dt = self.cfg.dt

@@ -87,7 +87,7 @@ def run_episodes(policy: Policy, scenario: Scenario | str, case_ids, *, phase: s
         lookahead = env.lookahead() if policy.needs_lookahead else None
         actions = policy.act(env.observe(), lookahead)
         result = env.step(actions)
-        finished = recorder.record(result)
+        finished = recorder.add_step(result)
         if on_step is not None:
             on_step(Step(env, np.asarray(actions), result, finished))
         bar.update(len(finished))
