@@ -55,6 +55,7 @@ from pathlib import Path
 from herdrl.policies import registry
 from herdrl.policies.profiles import PROFILES
 from herdrl.sim.config import HUMANS_AFTER_GOAL_CHOICES, Scenario
+from herdrl.sim.settings import EvalSettings
 from herdrl.util.atomic import FolderBusy, folder_locked, lock_folder
 
 ROOT = registry.ROOT
@@ -124,15 +125,17 @@ class Evaluation:
     settings: tuple[str, ...] = HUMANS_AFTER_GOAL_CHOICES
     table2: bool = True
 
-    def targets(self, run: Run) -> list[tuple[str, str, int]]:
-        """(scenario, humans-after-goal setting, cases) of every evaluation of `run`."""
+    def targets(self, run: Run) -> list[EvalSettings]:
+        """Every evaluation of `run` (test cases 0 .. cases-1): its scenario, then Table II's
+        for a multi-robot run, each under every humans-after-goal setting."""
         if not self.enabled:
             return []
         scenarios = [run.scenario]
         if self.table2 and run.variant == "multi":
             scenarios += [s for s in TABLE2_SCENARIOS if s != run.scenario]
         cases = self.st2_cases if run.method == "st2" else self.cases
-        return [(s, h, cases) for s in scenarios for h in self.settings]
+        return [EvalSettings.of(s, humans_after_goal=h, cases=cases)
+                for s in scenarios for h in self.settings]
 
 
 @dataclass(frozen=True)
@@ -266,7 +269,7 @@ def parse_plan(text: str, path: Path | str = "plan.toml") -> Plan:
         parsed = []
         for text_sc in scenarios:
             try:
-                parsed.append(str(Scenario.parse(text_sc)))
+                parsed.append(Scenario.parse(text_sc))
             except ValueError as err:
                 raise PlanError(f"{at}: bad scenario {text_sc!r}: {err}") from None
         for method in methods:
@@ -283,9 +286,10 @@ def parse_plan(text: str, path: Path | str = "plan.toml") -> Plan:
                             f"would land in {registry.RUNS_DIR} where the tables read every "
                             "run as a full paper-schedule one: set runs_dir in the plan")
         for seed in seeds:
-            for scenario in parsed:
+            for parsed_scenario in parsed:
+                scenario = str(parsed_scenario)
+                variant = "multi" if parsed_scenario.multi_robot else "single"
                 for method in methods:
-                    variant = "multi" if Scenario.parse(scenario).multi_robot else "single"
                     try:
                         check_names(method, variant)
                     except ValueError as err:
@@ -389,17 +393,16 @@ def _checkpoint(run: Run):
     return best
 
 
-def missing_evaluations(run: Run, evaluation: Evaluation) -> list[tuple[str, str, int]]:
+def missing_evaluations(run: Run, evaluation: Evaluation) -> list[EvalSettings]:
     """The evaluations of a finished run not in the results cache yet."""
     from herdrl.evaluation import results_cache as rc
 
     missing = []
-    for scenario, setting, cases in evaluation.targets(run):
+    for target in evaluation.targets(run):
         try:
-            rc.lookup(_checkpoint(run), scenario, humans_after_goal=setting, cases=cases,
-                      compute=False)
+            rc.lookup(_checkpoint(run), target, compute=False)
         except rc.NotComputed:
-            missing.append((scenario, setting, cases))
+            missing.append(target)
         except ValueError:
             pass  # this model cannot run that scenario: nothing to evaluate
     return missing
@@ -411,9 +414,10 @@ def evaluate_run(run: Run, evaluation: Evaluation, log=print) -> int:
     from herdrl.evaluation import results_cache as rc
 
     computed = 0
-    for scenario, setting, cases in evaluation.targets(run):
+    for target in evaluation.targets(run):
+        scenario, setting, cases = target.scenario, target.humans_after_goal, target.cases
         try:
-            res = rc.lookup(_checkpoint(run), scenario, humans_after_goal=setting, cases=cases)
+            res = rc.lookup(_checkpoint(run), target)
         except ValueError as err:
             log(f"{run.name} on {scenario} ({setting}): not evaluated: {err}")
             continue

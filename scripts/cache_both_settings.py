@@ -21,6 +21,7 @@ from herdrl.evaluation import results_cache as rc
 from herdrl.policies import registry
 from herdrl.policies.authors import AUTHORS_MODELS
 from herdrl.repro.paper_values import TABLE_I_SCENARIOS, TABLE_II_SCENARIOS
+from herdrl.sim.settings import EvalSettings
 
 ROOT = Path(__file__).resolve().parents[1]
 ADOPT_DIR = ROOT / "data" / "results" / "authors_release"
@@ -38,17 +39,18 @@ def adopt_or_compute(variant: str, folder: str, method: str, setting: str, st2_c
     ref = registry.find(method, variant, "authors")
     if not ref:
         raise SystemExit(f"{variant}/{folder} not imported: {registry.produce_command(method, variant, 'authors')}")
-    path, scenario, n = ref[0].path, TABLE_I_SCENARIOS[variant], _cases(method, st2_cases)
+    path, n = ref[0].path, _cases(method, st2_cases)
+    evaluation = EvalSettings.of(TABLE_I_SCENARIOS[variant], humans_after_goal=setting, cases=n)
     try:
-        return rc.lookup(ref[0], scenario, humans_after_goal=setting, cases=n, compute=False)
+        return rc.lookup(ref[0], evaluation, compute=False)
     except rc.NotComputed:
         pass
     made = ADOPT_DIR / f"{variant}_{folder}_{setting}_numba.csv"
     if made.is_file():
         rc.adopt_result(made, path, cases=n, note="made by scripts/authors_release_table.py "
                         "with the same weights, cases, torch seed 0 and 100 environments")
-        return rc.lookup(ref[0], scenario, humans_after_goal=setting, cases=n, compute=False)
-    return rc.lookup(ref[0], scenario, humans_after_goal=setting, cases=n, progress=True)
+        return rc.lookup(ref[0], evaluation, compute=False)
+    return rc.lookup(ref[0], evaluation, progress=True)
 
 
 def main() -> None:
@@ -80,8 +82,8 @@ def main() -> None:
             for scenario in args.scenarios:
                 for setting in args.settings:
                     start = time.perf_counter()
-                    res = rc.lookup(refs[0], scenario, humans_after_goal=setting,
-                                    cases=_cases(method, args.st2_cases))
+                    res = rc.lookup(refs[0], EvalSettings.of(
+                        scenario, humans_after_goal=setting, cases=_cases(method, args.st2_cases)))
                     print(f"II {method:15s} {scenario} {setting:8s} {res.label:6s} "
                           f"SR {res.summary['success_rate']:.3f} "
                           f"({time.perf_counter() - start:.0f} s)", flush=True)

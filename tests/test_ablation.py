@@ -31,10 +31,10 @@ def _fake_cache(monkeypatch, outcomes, *, known=("authors", "ours"), not_compute
     def known_checkpoints(method, variant, source):
         return [SimpleNamespace(method=method, source=source)] if source in known else []
 
-    def lookup(k, scenario, *, cases, humans_after_goal, backend, compute):
+    def lookup(k, evaluation, *, compute):
         if k.method in not_computed:
             raise rc.NotComputed(k.method)
-        records = [_record(i, s) for i, s in enumerate(outcomes[k.method][:cases])]
+        records = [_record(i, s) for i, s in enumerate(outcomes[k.method][:evaluation.cases])]
         return SimpleNamespace(records=records, label="cached")
 
     monkeypatch.setattr(rc, "known_checkpoints", known_checkpoints)
@@ -113,7 +113,10 @@ def test_write_gives_md_tex_and_the_numbers_csv(monkeypatch, tmp_path):
 
 
 @pytest.mark.parametrize("bad, message", [({"cases": 0}, "at least one test case"),
-                                          ({"resamples": 0}, "resamples must be positive")])
+                                          ({"resamples": 0}, "resamples must be positive"),
+                                          ({"backend": "c"}, "backend must be one of"),
+                                          ({"humans_after_goal": "x"}, "humans_after_goal"),
+                                          ({"cases": 1001}, "case range out of range")])
 def test_settings_reject_bad_values(bad, message):
     with pytest.raises(ValueError, match=message):
         ablation.Settings(**bad)

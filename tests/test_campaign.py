@@ -17,6 +17,8 @@ from herdrl import campaign
 from herdrl.campaign import PlanError, Run, parse_plan, read_plan, run_status
 from herdrl.cli import build_parser, main
 from herdrl.policies import registry
+from herdrl.sim.config import Scenario
+from herdrl.sim.settings import EvalSettings
 from herdrl.util.atomic import folder_lock
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -50,9 +52,11 @@ def test_the_committed_plan_is_the_papers_campaign():
     assert (ev.cases, ev.st2_cases, ev.settings, ev.table2) == (1000, 100,
                                                                 ("new-goal", "stop"), True)
     multi = next(r for r in runs if r.scenario == "5H2O" and r.method == "her-drl")
-    assert len(ev.targets(multi)) == 14 and ("8H2O", "stop", 1000) in ev.targets(multi)
+    assert len(ev.targets(multi)) == 14
+    assert EvalSettings(Scenario(8, 2), "stop", cases=1000) in ev.targets(multi)
     st2 = next(r for r in runs if r.scenario == "5H" and r.method == "st2")
-    assert ev.targets(st2) == [("5H", "new-goal", 100), ("5H", "stop", 100)]
+    assert ev.targets(st2) == [EvalSettings(Scenario(5), "new-goal", cases=100),
+                               EvalSettings(Scenario(5), "stop", cases=100)]
 
 
 def test_a_runs_train_arguments_are_the_train_command():

@@ -8,6 +8,8 @@ from herdrl.policies import registry
 from herdrl.repro import evaluation_tables as et
 from herdrl.repro import paper_values as pv
 from herdrl.repro import tables as tb
+from herdrl.sim.config import Scenario
+from herdrl.sim.settings import EvalSettings
 
 SINGLE = et.TABLE_I_GROUPS["single"]
 
@@ -15,8 +17,11 @@ SINGLE = et.TABLE_I_GROUPS["single"]
 def test_settings_check_their_values_and_pass_them_on():
     s = et.TableSettings(cases=20, st2_cases=3, humans_after_goal=["stop"], backend="rvo2",
                          compute=False, resamples=50)
-    assert s.row_options() == {"cases": 20, "st2_cases": 3, "settings": ("stop",),
-                               "backend": "rvo2", "compute": False, "resamples": 50}
+    assert s.row_options() == {"st2_cases": 3, "humans_after_goal": ("stop",),
+                               "compute": False, "resamples": 50}
+    assert s.evaluation("5h2o") == EvalSettings(Scenario(5, 2), backend="rvo2", cases=20)
+    with pytest.raises(ValueError, match="backend must be one of numba, rvo2"):
+        et.TableSettings(backend="c++")
     assert et.TableSettings(humans_after_goal="stop").humans_after_goal == ("stop",)
     with pytest.raises(ValueError, match="humans_after_goal: expected settings among"):
         et.TableSettings(humans_after_goal=["new-goal", "walk"])

@@ -22,6 +22,7 @@ from herdrl.policies.checkpoints import (
     save_checkpoint,
 )
 from herdrl.policies.registry import ROOT
+from herdrl.sim.settings import EvalSettings
 from herdrl.util.paths import absolute_paths, portable_path, scrub
 
 ABS_SOURCE = "/machine/x/authors_release/single/SARL/best_val.pth"
@@ -88,7 +89,7 @@ def _lookups(setting="stop"):
     out = {}
     for method, source in (("lm-sarl", "authors"), ("her-drl", "ours")):
         (known,) = rc.known_checkpoints(method, "single", source)
-        out[method] = rc.lookup(known, "5H", humans_after_goal=setting, cases=3,
+        out[method] = rc.lookup(known, EvalSettings.of("5H", humans_after_goal=setting, cases=3),
                                 compute=False)
     return out
 
@@ -191,7 +192,7 @@ def test_new_writes_are_relative(project):
     root, cache, _, _ = project
     _script("migrate_cache_keys").main(["--cache", str(cache), "--root", str(root)])
     (known,) = rc.known_checkpoints("her-drl", "single", "ours")
-    res = rc.lookup(known, "5H", cases=2, first=5)
+    res = rc.lookup(known, EvalSettings.of("5H", cases=2, first=5))
     assert res.origin == "computed"
     text = res.path.with_suffix(".json").read_text()
     assert absolute_paths(text) == [] and absolute_paths(

@@ -14,6 +14,7 @@ import pytest
 from herdrl.evaluation import results_cache as rc
 from herdrl.repro import explore as ex
 from herdrl.repro import reproduce
+from herdrl.sim.settings import EvalSettings
 
 pytest.importorskip("papermill")
 pytest.importorskip("ipykernel")
@@ -42,7 +43,8 @@ def smoke(tmp_path_factory):
         for method in ("her-drl", "hor-drl", "st2"):
             (known,) = rc.known_checkpoints(method, "multi", "authors")
             try:
-                records[method] = rc.lookup(known, "5H2O", cases=CASES, compute=False).records
+                records[method] = rc.lookup(known, EvalSettings.of("5H2O", cases=CASES),
+                                            compute=False).records
             except rc.NotAvailable:
                 records[method] = None
     assert status == 0

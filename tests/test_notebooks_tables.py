@@ -16,6 +16,7 @@ from herdrl.evaluation import results_cache as rc
 from herdrl.repro import claims as cl
 from herdrl.repro import paper_values as pv
 from herdrl.repro import reproduce
+from herdrl.sim.settings import EvalSettings
 
 
 def _smoke_run(tmp):
@@ -53,7 +54,8 @@ def _cached(method, variant, scenario, cases, setting, monkeypatch, empty):
     if not known:
         return False
     try:
-        rc.lookup(known[0], scenario, cases=cases, humans_after_goal=setting, compute=False)
+        rc.lookup(known[0], EvalSettings.of(scenario, cases=cases, humans_after_goal=setting),
+                  compute=False)
     except rc.NotAvailable:
         return False
     return True

@@ -15,6 +15,7 @@ from herdrl.policies.checkpoints import save_checkpoint
 from herdrl.policies.registry import CheckpointRef
 from herdrl.repro import tables as tb
 from herdrl.repro.paper_values import METRICS
+from herdrl.sim.settings import EvalSettings
 
 
 @pytest.fixture
@@ -53,14 +54,14 @@ def test_compute_then_cache_then_subset(dirs):
     _save_ours(runs)
     (known,) = rc.known_checkpoints("her-drl", "multi", "ours")
     assert known.seed == 0 and known.path is not None
-    first = rc.lookup(known, "5H2O", cases=4)
+    first = rc.lookup(known, EvalSettings.of("5H2O", cases=4))
     assert first.origin == "computed" and first.path.is_file()
     meta = json.loads(first.path.with_suffix(".json").read_text())
     assert meta["cache_key"]["cases"] == 4 and meta["profile"] == "paper"
     assert meta["rebuilt_for"] is None and meta["checkpoint_sha256_16"] == known.sha
-    again = rc.lookup(known, "5H2O", cases=4)
+    again = rc.lookup(known, EvalSettings.of("5H2O", cases=4))
     assert again.origin == "cache" and again.summary == first.summary
-    sub = rc.lookup(known, "5H2O", cases=2)
+    sub = rc.lookup(known, EvalSettings.of("5H2O", cases=2))
     assert sub.origin == "cache" and sub.subset and len(sub.records) == 2
     assert sub.records == first.records[:2]
     summary, path = rc.evaluate_cached(known, "5H2O", cases=4)
@@ -72,9 +73,9 @@ def test_compute_then_cache_then_subset(dirs):
     shutil.rmtree(runs / "5H2O")
     (cached,) = rc.known_checkpoints("her-drl", "multi", "ours")
     assert cached.path is None and cached.sha == known.sha
-    assert rc.lookup(cached, "5H2O", cases=3).origin == "cache"
+    assert rc.lookup(cached, EvalSettings.of("5H2O", cases=3)).origin == "cache"
     with pytest.raises(rc.NotAvailable, match="python -m herdrl train --policy her-drl"):
-        rc.lookup(cached, "5H2O", cases=10)  # not cached, no file to compute it
+        rc.lookup(cached, EvalSettings.of("5H2O", cases=10))  # not cached, no file here
 
 
 def test_missing_checkpoint_names_the_command(dirs):
@@ -82,11 +83,11 @@ def test_missing_checkpoint_names_the_command(dirs):
     ref = CheckpointRef("lm-sarl", "single", "ours", runs / "5H" / "lm-sarl" / "seed0" / "best.pt",
                         0)
     with pytest.raises(rc.NotAvailable, match="--policy lm-sarl --scenario 5H"):
-        rc.lookup(ref, "5H", cases=2)
+        rc.lookup(ref, EvalSettings.of("5H", cases=2))
     assert rc.known_checkpoints("lm-sarl", "single", "ours") == []
     assert rc.known_checkpoints("her-drl", "multi", "authors") == []
-    rows = tb.evaluation_rows("5H", "lm-sarl", "single", "5H", table="I", cases=2,
-                              log=lambda *a: None)
+    rows = tb.evaluation_rows("5H", "lm-sarl", "single", EvalSettings.of("5H", cases=2),
+                              table="I", log=lambda *a: None)
     assert [r.source for r in rows] == ["paper", "authors' release", "ours"]
     assert [r.status for r in rows[1:]] == ["not imported", "not yet trained"]
     assert "import-authors" in rows[1].notes[0] and "make train" in rows[2].notes[0]
@@ -98,10 +99,10 @@ def test_positional_models_rebuilt_for_other_counts(dirs):
     _, runs = dirs
     path = _save_ours(runs)
     with pytest.raises(ValueError, match="do not fit 5H1O"):
-        rc.lookup(path, "5H1O", cases=2)  # one other robot: no ORORI edge type
+        rc.lookup(path, EvalSettings.of("5H1O", cases=2))  # one other robot: no ORORI edge type
     with pytest.raises(ValueError, match="multi-robot model"):
-        rc.lookup(path, "5H", cases=2)
-    result = rc.lookup(path, "5H3O", cases=2)
+        rc.lookup(path, EvalSettings.of("5H", cases=2))
+    result = rc.lookup(path, EvalSettings.of("5H3O", cases=2))
     assert result.meta["rebuilt_for"] == "5H3O" and result.meta["trained_on"] == "5H2O"
 
 
@@ -129,20 +130,20 @@ def test_not_computed_rows_and_adoption(dirs, tmp_path, monkeypatch):
     cache, runs = dirs
     path = _save_ours(runs)
     with pytest.raises(rc.NotComputed):
-        rc.lookup(path, "5H2O", cases=2, compute=False)
-    rows = tb.evaluation_rows("5H2O", "her-drl", "multi", "5H2O", table="I", cases=2,
-                              compute=False, pending="later", sources=("ours",),
-                              settings=("new-goal",), log=lambda *a: None)
+        rc.lookup(path, EvalSettings.of("5H2O", cases=2), compute=False)
+    rows = tb.evaluation_rows("5H2O", "her-drl", "multi", EvalSettings.of("5H2O", cases=2),
+                              table="I", compute=False, pending="later", sources=("ours",),
+                              humans_after_goal=("new-goal",), log=lambda *a: None)
     assert [(r.source, r.status, r.notes) for r in rows] == [
         ("paper", "paper", []), ("ours seed 0", "not evaluated yet",
                                  ["not evaluated yet: later"])]
     # an evaluation made elsewhere, adopted as this checkpoint's entry
     elsewhere = tmp_path / "elsewhere"
     monkeypatch.setenv("HERDRL_CACHE_DIR", str(elsewhere))
-    made = rc.lookup(path, "5H2O", cases=2)
+    made = rc.lookup(path, EvalSettings.of("5H2O", cases=2))
     monkeypatch.setenv("HERDRL_CACHE_DIR", str(cache))
     target = rc.adopt_result(made.path, path, cases=2, note="test")
-    got = rc.lookup(path, "5H2O", cases=2, compute=False)
+    got = rc.lookup(path, EvalSettings.of("5H2O", cases=2), compute=False)
     assert got.origin == "cache" and got.path == target and got.records == made.records
     assert got.meta["adopted_from"].endswith(made.path.name)
     with pytest.raises(ValueError, match="exactly cases"):

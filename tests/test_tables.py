@@ -12,6 +12,7 @@ from herdrl.repro import paper_values as pv
 from herdrl.repro import stats as st
 from herdrl.repro import tables as tb
 from herdrl.sim.metrics import EpisodeRecord, summarize
+from herdrl.sim.settings import EvalSettings
 
 
 def _record(case, status, steps, disc=0, dsum=0.0):
@@ -346,15 +347,17 @@ def test_evaluation_rows_add_a_seed_mean_per_setting(monkeypatch):
                 2: ["success", "success", "success", "success"]}
     known = [SimpleNamespace(seed=s, label=f"ours seed {s}") for s in outcomes]
 
-    def lookup(k, scenario, *, cases, humans_after_goal, backend, compute):
+    def lookup(k, evaluation, *, compute):
+        assert evaluation.cases == 4 and str(evaluation.scenario) == "5H"
         records = [_record(i, status, 40 + i) for i, status in enumerate(outcomes[k.seed])]
         return SimpleNamespace(records=records, meta={}, label="cached")
 
     monkeypatch.setattr(rc, "known_checkpoints",
                         lambda method, variant, source: known if source == "ours" else [])
     monkeypatch.setattr(rc, "lookup", lookup)
-    rows = tb.evaluation_rows("5H", "her-drl", "single", "5H", table="I", sources=("ours",),
-                              cases=4, resamples=200, log=lambda *_: None)
+    rows = tb.evaluation_rows("5H", "her-drl", "single", EvalSettings.of("5H", cases=4),
+                              table="I", sources=("ours",), resamples=200,
+                              log=lambda *_: None)
     shown = [(r.source, r.setting) for r in rows if not r.detail]
     assert shown == [("paper", ""), (tb.SEED_MEAN, "new-goal"), (tb.SEED_MEAN, "stop")]
     mean = rows[4]

@@ -606,3 +606,26 @@ def test_a_straight_run_trains_as_the_code_before_the_subpackages(tmp_path, case
     assert log_rows(tmp_path, "val_log.csv") == log_rows(expected, "val_log.csv")
     assert weights_digest(trainer.model.state_dict()) == json.loads(
         (expected / "expected.json").read_text())["final_weights"]
+
+
+def test_the_command_line_parses_the_scenario_once(tmp_path, capsys, monkeypatch):
+    """`herdrl train` parses --scenario where argparse reads it; the config, the trainer, its
+    validation and best.pt take that Scenario (TrainConfig keeps it parsed)."""
+    from herdrl.sim.config import Scenario
+
+    parsed = []
+    parse = Scenario.parse.__func__
+
+    def counting(cls, text):
+        if not isinstance(text, Scenario):
+            parsed.append(text)
+        return parse(cls, text)
+
+    monkeypatch.setattr(Scenario, "parse", classmethod(counting))
+    code = cli.main(["train", "--policy", "her-drl", "--scenario", "3h1o", "--no-progress",
+                     "--episodes", "2", "--num-envs", "2", "--val-every", "2",
+                     "--val-cases", "1", "--val-workers", "0", "--log-every", "1",
+                     "--out", str(tmp_path / "run")])
+    assert code == 0, capsys.readouterr().err
+    assert (tmp_path / "run" / "best.pt").is_file()
+    assert parsed == ["3h1o"]

@@ -1,6 +1,7 @@
 """Evaluations cached on disk, so that tables rebuild without the checkpoints or the compute.
 
     summary, csv_path = evaluate_cached(ref_or_path, "5H2O", cases=1000)
+    result = lookup(ref_or_path, EvalSettings.of("5H2O", humans_after_goal="stop"))
 
 An entry is the per-case CSV and the JSON that `herdrl.evaluation.evaluate.write_results` writes, named
 `<sha>_<scenario>_<profile>_<backend>_<humans after goal>_<phase><first>-<last>[...].csv` under
@@ -44,8 +45,9 @@ from herdrl.models import POSITIONAL
 from herdrl.policies import registry
 from herdrl.policies.checkpoints import HASH_SCHEME
 from herdrl.policies.registry import ROOT, CheckpointRef
-from herdrl.sim.config import EnvConfig, Scenario
+from herdrl.sim.config import Scenario
 from herdrl.sim.metrics import EpisodeRecord, summarize
+from herdrl.sim.settings import EvalSettings
 from herdrl.util.atomic import atomic_write, atomic_write_text
 from herdrl.util.paths import portable_path, scrub
 
@@ -121,6 +123,16 @@ class CacheKey:
     cases: int
     torch_seed: int | None = None  # stochastic policies only
     num_envs: int | None = None  # stochastic policies only
+
+    @classmethod
+    def of(cls, checkpoint: str, settings: EvalSettings, profile: str, *,
+           torch_seed: int | None = None, num_envs: int | None = None) -> CacheKey:
+        """The key of `settings` for a checkpoint hash and profile (torch seed and number of
+        environments: stochastic policies only). The stored form (asdict, the stem) keeps the
+        scenario as its string."""
+        return cls(checkpoint, str(settings.scenario), profile, settings.backend,
+                   settings.humans_after_goal, settings.phase, settings.first, settings.cases,
+                   torch_seed, num_envs)
 
     @property
     def stem(self) -> str:
@@ -335,12 +347,8 @@ def _find_entry(directories, key: CacheKey):
     return best
 
 
-def _config(humans_after_goal: str) -> EnvConfig:
-    return replace(EnvConfig(), humans_after_goal=humans_after_goal)
-
-
-def _compute(path: Path, key: CacheKey, directory: Path, ikey: str | None, progress: bool,
-             num_envs: int, torch_seed: int) -> Result:
+def _compute(path: Path, key: CacheKey, settings: EvalSettings, directory: Path,
+             ikey: str | None, progress: bool, num_envs: int, torch_seed: int) -> Result:
     import torch
 
     from herdrl.evaluation.evaluate import write_results
@@ -352,14 +360,14 @@ def _compute(path: Path, key: CacheKey, directory: Path, ikey: str | None, progr
     git_revision()  # the code version loaded now is what the result file names
     torch.set_num_threads(1)
     torch.manual_seed(torch_seed)
-    loaded = load_policy(path, key.scenario, key.profile)
+    loaded = load_policy(path, settings.scenario, key.profile)
     policy, meta = loaded.policy, loaded.meta
-    cfg = _config(key.humans_after_goal)
-    generate_case(Scenario.parse(key.scenario), case_seed(key.phase, key.first), cfg)
+    cfg = settings.config()
+    generate_case(settings.scenario, case_seed(settings.phase, settings.first), cfg)
     start = time.perf_counter()
-    records = run_episodes(policy, key.scenario, range(key.first, key.first + key.cases),
-                           phase=key.phase, num_envs=num_envs, config=cfg,
-                           orca_backend=key.backend, progress=progress)
+    records = run_episodes(policy, settings.scenario, settings.case_ids, phase=settings.phase,
+                           num_envs=num_envs, config=cfg, orca_backend=settings.backend,
+                           progress=progress)
     seconds = time.perf_counter() - start
     trained = str(loaded.trained_on)
     info = {"policy": policy.name, "scenario": key.scenario, "phase": key.phase,
@@ -403,21 +411,26 @@ def _resolve(checkpoint) -> tuple[Path | None, str | None, str, dict]:
     return (path, None, *_hash_and_meta(path))
 
 
-def lookup(checkpoint, scenario, *, profile: str | None = None, backend: str = "numba",
-           humans_after_goal: str = "new-goal", cases: int = 1000, first: int = 0,
-           phase: str = "test", num_envs: int = NUM_ENVS, torch_seed: int = 0,
-           compute: bool = True, progress: bool = False) -> Result:
-    """The evaluation of `checkpoint` (a path, registry.CheckpointRef or Known) on `scenario`,
-    from the cache when an entry covers it, else computed now and cached (compute=True and the
-    checkpoint file is here). Raises NotAvailable naming the command that produces a
-    checkpoint, or ValueError for a checkpoint that cannot run the scenario."""
+def lookup(checkpoint, settings: EvalSettings, *, profile: str | None = None,
+           num_envs: int = NUM_ENVS, torch_seed: int = 0, compute: bool = True,
+           progress: bool = False) -> Result:
+    """The evaluation of `checkpoint` (a path, registry.CheckpointRef or Known) under
+    `settings` (EvalSettings: scenario, humans-after-goal rule, backend, case range) with
+    `profile` (default: the checkpoint's), from the cache when an entry covers it, else
+    computed now and cached (compute=True and the checkpoint file is here). Raises
+    NotAvailable naming the command that produces a checkpoint, or ValueError for a
+    checkpoint that cannot run the scenario."""
+    if not isinstance(settings, EvalSettings):
+        raise TypeError(f"lookup takes EvalSettings, got {settings!r}: e.g. "
+                        f"EvalSettings.of('5H2O', cases=100), or evaluate_cached(checkpoint, "
+                        f"'5H2O', cases=100)")
     path, ikey, sha, meta = _resolve(checkpoint)
     profile = profile or meta.get("profile", "paper")
-    scenario = str(Scenario.parse(scenario))
+    scenario = str(settings.scenario)
     extra = ({"torch_seed": int(torch_seed), "num_envs": int(num_envs)}
              if stochastic(meta["method"], profile) else {})
-    key = CacheKey(sha, scenario, profile, backend, humans_after_goal, phase, int(first),
-                   int(cases), **extra)
+    key = CacheKey.of(sha, settings, profile, **extra)
+    first, cases = settings.first, settings.cases
     directory = cache_dir()
     if path is not None:  # a hash from the file: it must be the scheme the cache is keyed by
         _require_current(read_dirs())
@@ -427,7 +440,7 @@ def lookup(checkpoint, scenario, *, profile: str | None = None, backend: str = "
         records = [r for r in read_records(csv_path.with_suffix(".csv"))
                    if first <= r.case < first + cases]
         summary = (entry_meta["summary"] if entry == key
-                   else summarize(records, _config(humans_after_goal)))
+                   else summarize(records, settings.config()))
         return Result(key, records, summary, csv_path.with_suffix(".csv"), entry_meta, "cache")
     method, variant, source = meta.get("method"), meta.get("variant"), None
     if ikey:
@@ -439,16 +452,19 @@ def lookup(checkpoint, scenario, *, profile: str | None = None, backend: str = "
                            f"checkpoint file is not here; produce it with: {hint}")
     if not compute:
         raise NotComputed(f"{what}: not in the cache ({key.stem}) and compute=False")
-    return _compute(path, key, directory, ikey, progress, int(num_envs), int(torch_seed))
+    return _compute(path, key, settings, directory, ikey, progress, int(num_envs),
+                    int(torch_seed))
 
 
-def evaluate_cached(checkpoint, scenario, *, profile: str | None = None, backend: str = "numba",
-                    humans_after_goal: str = "new-goal", cases: int = 1000, first: int = 0,
-                    phase: str = "test", **options) -> tuple[dict, Path]:
-    """(summary, per-case CSV path) of `lookup`; see there."""
-    result = lookup(checkpoint, scenario, profile=profile, backend=backend,
-                    humans_after_goal=humans_after_goal, cases=cases, first=first, phase=phase,
-                    **options)
+def evaluate_cached(checkpoint, scenario: str | Scenario, *, profile: str | None = None,
+                    num_envs: int = NUM_ENVS, torch_seed: int = 0, compute: bool = True,
+                    progress: bool = False, **settings) -> tuple[dict, Path]:
+    """(summary, per-case CSV path) of `lookup` under EvalSettings.of(scenario, **settings)
+    (humans_after_goal, backend, phase, first, cases by keyword); the keyword form for
+    scripts and notebooks."""
+    result = lookup(checkpoint, EvalSettings.of(scenario, **settings), profile=profile,
+                    num_envs=num_envs, torch_seed=torch_seed, compute=compute,
+                    progress=progress)
     return result.summary, result.path
 
 
@@ -470,8 +486,9 @@ def adopt_result(csv_path, checkpoint, *, cases: int, first: int = 0, phase: str
     profile = source.get("profile") or meta["profile"]
     extra = ({"torch_seed": int(torch_seed), "num_envs": int(num_envs)}
              if stochastic(meta["method"], profile) else {})
-    key = CacheKey(checkpoint_hash(path), str(Scenario.parse(source["scenario"])), profile,
-                   source["backend"], source["humans_after_goal"], phase, first, cases, **extra)
+    settings = EvalSettings.of(source["scenario"], humans_after_goal=source["humans_after_goal"],
+                               backend=source["backend"], phase=phase, first=first, cases=cases)
+    key = CacheKey.of(checkpoint_hash(path), settings, profile, **extra)
     directory = cache_dir()
     _require_current(read_dirs())
     ikey = next((k for k, v in read_index()["checkpoints"].items()
@@ -493,20 +510,19 @@ def adopt_result(csv_path, checkpoint, *, cases: int, first: int = 0, phase: str
     return target
 
 
-def cached_records(method: str, scenario, source: str, *, humans_after_goal: str = "new-goal",
-                   cases: int = 1000, st2_cases: int = 100, seed: int | None = None,
-                   compute: bool = False, backend: str = "numba") -> list[EpisodeRecord] | None:
-    """The per-case records of (method, source[, training seed]) on `scenario` (the variant
-    follows from it: single robot where it has no other robots), or None where there is no
-    such checkpoint or result and `compute` does not allow making one. ST2 uses `st2_cases`."""
-    scenario = Scenario.parse(scenario)
-    variant = "multi" if scenario.multi_robot else "single"
-    known = [k for k in known_checkpoints(method, variant, source)
+def cached_records(method: str, settings: EvalSettings, source: str, *, st2_cases: int = 100,
+                   seed: int | None = None, compute: bool = False) -> list[EpisodeRecord] | None:
+    """The per-case records of (method, source[, training seed]) under `settings` (the variant
+    follows from its scenario: single robot where it has no other robots), or None where there
+    is no such checkpoint or result and `compute` does not allow making one. ST2 runs
+    `st2_cases` cases instead of settings.cases."""
+    known = [k for k in known_checkpoints(method, settings.variant, source)
              if seed is None or k.seed == seed]
     if not known:
         return None
+    if method == "st2":
+        settings = settings.but(cases=st2_cases)
     try:
-        return lookup(known[0], scenario, humans_after_goal=humans_after_goal, backend=backend,
-                      cases=st2_cases if method == "st2" else cases, compute=compute).records
+        return lookup(known[0], settings, compute=compute).records
     except (NotAvailable, ValueError):
         return None

@@ -6,6 +6,7 @@ docstring, choice 7), so a seed's episodes and its seed number are bounded toget
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 from herdrl.learn.updates import BACKWARDS
 from herdrl.sim.config import TRAIN_CASE_CAPACITY, EnvConfig, RewardConfig, Scenario
@@ -19,7 +20,7 @@ class TrainConfig:
     """Everything that defines a run (the paper's / the authors' defaults, reference §10)."""
 
     method: str = "her-drl"
-    scenario: str = "5H2O"
+    scenario: str = "5H2O"  # given as text or a Scenario; kept as text (asdict, last.pt)
     seed: int = 0
     episodes: int | None = None  # None: 10,000 single-robot, 15,000 multi-robot
     num_envs: int = 16
@@ -44,8 +45,9 @@ class TrainConfig:
     env: EnvConfig = field(default_factory=EnvConfig)
 
     def __post_init__(self) -> None:
-        sc = Scenario.parse(self.scenario)
+        sc = Scenario.parse(self.scenario)  # a Scenario (the command line's) passes through
         object.__setattr__(self, "scenario", str(sc))
+        self.__dict__["parsed_scenario"] = sc  # cached_property's slot: parsed only here
         if self.episodes is None:
             object.__setattr__(self, "episodes", 15_000 if sc.multi_robot else 10_000)
         for name in ("episodes", "num_envs", "batch_size", "capacity", "val_every", "log_every",
@@ -65,9 +67,14 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.backward must be one of {BACKWARDS}, "
                              f"got {self.backward!r}")
 
+    @cached_property
+    def parsed_scenario(self) -> Scenario:
+        """The scenario as a Scenario (parsed once, in __post_init__)."""
+        return Scenario.parse(self.scenario)
+
     @property
     def variant(self) -> str:
-        return "multi" if Scenario.parse(self.scenario).multi_robot else "single"
+        return "multi" if self.parsed_scenario.multi_robot else "single"
 
     def epsilon(self, episode: int) -> float:
         if episode >= self.epsilon_decay_episodes:

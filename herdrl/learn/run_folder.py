@@ -33,7 +33,6 @@ from herdrl.policies.checkpoints import (
     save_checkpoint,
 )
 from herdrl.sim.actions import ActionSet
-from herdrl.sim.config import Scenario
 from herdrl.sim.env import VecCrowdEnv
 from herdrl.sim.metrics import EpisodeRecorder
 from herdrl.util.atomic import atomic_write, atomic_write_text
@@ -250,7 +249,7 @@ class RunFolder:
         """best.pt: `model`'s weights, validated after `episode` episodes. Its source names
         the run folder as committed files do (herdrl.util.paths: data/runs/... inside the
         project, else the folder's last three parts), never the machine's absolute path."""
-        sc = Scenario.parse(cfg.scenario)
+        sc = cfg.parsed_scenario
         meta = {"method": cfg.method, "variant": cfg.variant, "humans": sc.humans,
                 "other_robots": sc.other_robots, "profile": cfg.profile,
                 "source": f"herdrl train ({portable_path(self.path.resolve(), tail=3)})",

@@ -124,7 +124,7 @@ class Trainer:
         torch.set_flush_denormal(True)  # denormals slowed Adam's kernel ~6x (README, Training)
         torch.manual_seed(cfg.seed)
         self.rng = np.random.default_rng(cfg.seed)  # exploration and minibatch draws
-        sc = Scenario.parse(cfg.scenario)
+        sc = cfg.parsed_scenario
         self.model = build_model(cfg.method, cfg.variant, sc.humans, sc.other_robots)
         self.target = build_model(cfg.method, cfg.variant, sc.humans, sc.other_robots)
         self.target.load_state_dict(self.model.state_dict())
@@ -410,7 +410,7 @@ def train_cli(args) -> int:
         opts = {name: _given(args, name) if _given(args, name) is not None else default
                 for name, default in _DEFAULTS.items()}
         episodes = _given(args, "episodes")
-        sc = Scenario.parse(args.scenario)
+        sc = Scenario.parse(args.scenario)  # the command line's Scenario passes through
         if episodes is not None and episodes >= TRAIN_CASES_PER_SEED:
             raise ValueError(f"argument --episodes: expected at most "
                              f"{TRAIN_CASES_PER_SEED - 1} (the training cases of one seed), "
@@ -420,7 +420,7 @@ def train_cli(args) -> int:
             raise ValueError(f"argument --seed: expected an integer in 0..{top} (seed k trains "
                              f"on cases k * 10^6 + episode), got {opts['seed']}")
         env = replace(EnvConfig(), humans_after_goal=opts["humans_after_goal"])
-        cfg = TrainConfig(method=args.policy, scenario=str(sc), seed=opts["seed"],
+        cfg = TrainConfig(method=args.policy, scenario=sc, seed=opts["seed"],
                           episodes=episodes, num_envs=opts["num_envs"], profile=opts["profile"],
                           checkpoint_every=opts["checkpoint_every"], threads=opts["threads"],
                           backward=opts["backward"], val_workers=opts["val_workers"],

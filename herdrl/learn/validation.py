@@ -23,7 +23,6 @@ from torch import nn
 from herdrl.learn.config import TrainConfig
 from herdrl.models import build_model
 from herdrl.policies.value_policy import ValuePolicy, value_policy_for
-from herdrl.sim.config import Scenario
 from herdrl.sim.metrics import summarize
 from herdrl.sim.rollout import run_episodes
 
@@ -57,11 +56,11 @@ def validation_summary(cfg: TrainConfig, state_dict: dict) -> dict:
     """Greedy episodes of the given weights on validation cases 0..val_cases-1 (seeds 10..):
     the summary of herdrl.sim.metrics. Runs in the validation process (or in the trainer's, with
     its thread settings)."""
-    sc = Scenario.parse(cfg.scenario)
+    sc = cfg.parsed_scenario
     model = build_model(cfg.method, cfg.variant, sc.humans, sc.other_robots)
     model.load_state_dict(state_dict)
     model.eval()
-    records = run_episodes(acting_policy(cfg, model), cfg.scenario, range(cfg.val_cases),
+    records = run_episodes(acting_policy(cfg, model), sc, range(cfg.val_cases),
                            phase="val", num_envs=min(100, cfg.val_cases), config=cfg.env,
                            progress=False)
     return summarize(records, cfg.env)

@@ -15,6 +15,8 @@ from herdrl.policies import registry
 from herdrl.repro import paper_values as pv
 from herdrl.repro import stats
 from herdrl.repro import tables as tb
+from herdrl.sim.config import Scenario
+from herdrl.sim.settings import EvalSettings
 
 PENDING = "not evaluated yet"
 PENDING_REASON = f"{PENDING}: python -m herdrl.repro.reproduce ablation computes it"
@@ -65,6 +67,12 @@ class Settings:
             raise ValueError(f"the ablation needs at least one test case, got cases={self.cases}")
         if self.resamples < 1:
             raise ValueError(f"resamples must be positive, got {self.resamples}")
+        self.evaluation("5H")  # humans_after_goal, backend and cases as an evaluation checks them
+
+    def evaluation(self, scenario: str | Scenario) -> EvalSettings:
+        """How each checkpoint is evaluated on `scenario` (test cases 0 .. cases-1)."""
+        return EvalSettings.of(scenario, humans_after_goal=self.humans_after_goal,
+                               backend=self.backend, cases=self.cases)
 
 
 @dataclass
@@ -83,10 +91,9 @@ def result_of(method: str, variant: str, scenario: str, source: str, settings: S
     if not known:
         return None, ("not yet trained: " if source == "ours" else "not imported: ") + \
             registry.produce_command(method, variant, source)
+    evaluation = settings.evaluation(scenario)  # bad settings are errors, not missing rows
     try:
-        return rc.lookup(known[0], scenario, cases=settings.cases,
-                         humans_after_goal=settings.humans_after_goal,
-                         backend=settings.backend, compute=settings.compute), None
+        return rc.lookup(known[0], evaluation, compute=settings.compute), None
     except rc.NotComputed:
         return None, PENDING_REASON
     except (rc.NotAvailable, ValueError) as err:

@@ -13,7 +13,8 @@ from dataclasses import dataclass
 
 from herdrl.repro import paper_values as pv
 from herdrl.repro import tables as tb
-from herdrl.sim.config import HUMANS_AFTER_GOAL_CHOICES
+from herdrl.sim.config import HUMANS_AFTER_GOAL_CHOICES, Scenario
+from herdrl.sim.settings import ORCA_BACKENDS, EvalSettings
 
 TABLE_I_GROUPS: dict[str, str] = {"single": "Single robot, 5 humans (5H)",
                                   "multi": "Multi-robot, 5 humans + 2 other robots (5H2O)"}
@@ -45,14 +46,22 @@ class TableSettings:
             raise ValueError(f"humans_after_goal: expected settings among "
                              f"{', '.join(HUMANS_AFTER_GOAL_CHOICES)}, got "
                              f"{list(self.humans_after_goal)}")
+        if self.backend not in ORCA_BACKENDS:
+            raise ValueError(f"backend must be one of {', '.join(ORCA_BACKENDS)}, got "
+                             f"{self.backend!r}")
         for name in ("cases", "st2_cases", "resamples"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
 
+    def evaluation(self, scenario: str | Scenario) -> EvalSettings:
+        """How a checkpoint is evaluated on `scenario` (test cases 0 .. cases-1; the
+        humans-after-goal setting is each row's)."""
+        return EvalSettings.of(scenario, backend=self.backend, cases=self.cases)
+
     def row_options(self) -> dict:
-        """The keyword arguments of tables.evaluation_rows these settings fix."""
-        return {"cases": self.cases, "st2_cases": self.st2_cases,
-                "settings": self.humans_after_goal, "backend": self.backend,
+        """The keyword arguments of tables.evaluation_rows these settings fix (beside the
+        evaluation)."""
+        return {"st2_cases": self.st2_cases, "humans_after_goal": self.humans_after_goal,
                 "compute": self.compute, "resamples": self.resamples}
 
 
@@ -83,9 +92,9 @@ def table1(settings: TableSettings) -> tb.Table:
     """Table I: every method of each variant on its training scenario (5H, 5H2O)."""
     rows = []
     for variant, group in TABLE_I_GROUPS.items():
-        scenario = pv.TABLE_I_SCENARIOS[variant]
+        evaluation = settings.evaluation(pv.TABLE_I_SCENARIOS[variant])
         for method in pv.TABLE_I_METHODS[variant]:
-            rows += tb.evaluation_rows(group, method, variant, scenario, table="I",
+            rows += tb.evaluation_rows(group, method, variant, evaluation, table="I",
                                        pending=TABLE_I_PENDING, **settings.row_options())
     return tb.Table(TABLE_I_TITLE, rows, notes=common_notes(settings)).mark_best()
 
@@ -98,10 +107,11 @@ def table2(settings: TableSettings, scenarios: Sequence[str] = pv.TABLE_II_SCENA
     rows = []
     options = settings.row_options()
     for scenario in scenarios:
+        evaluation = settings.evaluation(scenario)
         for method in pv.TABLE_II_METHODS:
             st2 = method == "st2"
             rows += tb.evaluation_rows(
-                scenario, method, "multi", scenario, table="II",
+                scenario, method, "multi", evaluation, table="II",
                 expect_ours=method in ours_expected,
                 pending=ST2_PENDING if st2 else TABLE_II_PENDING,
                 **{**options, "compute": settings.compute and (compute_st2 or not st2)})

@@ -32,6 +32,7 @@ from herdrl.evaluation import results_cache as rc
 from herdrl.policies import registry
 from herdrl.sim.config import EnvConfig, Scenario
 from herdrl.sim.metrics import EpisodeRecord
+from herdrl.sim.settings import EvalSettings
 
 DEFAULT_OUT = "explore_out"  # the notebook's out_dir default (git-ignored)
 STATUSES = ("success", "collision", "timeout")
@@ -259,9 +260,11 @@ def load_evaluation(method: str, scenario: str, *, source: str = "authors",
                     cases: int | None = None, backend: str = DEFAULT_BACKEND) -> Evaluation:
     """The cached test-case evaluation of `method` (checkpoint from `source`: authors | ours;
     ours: `seed`, default the lowest) on `scenario`, cases 0..cases-1 (None: all cached).
-    Raises NotCached (naming what is cached) or ValueError (a bad scenario or source)."""
-    scen = str(Scenario.parse(scenario))
-    variant = "multi" if Scenario.parse(scen).multi_robot else "single"
+    Raises NotCached (naming what is cached) or ValueError (a bad scenario, setting, case
+    count or source)."""
+    evaluation = EvalSettings.of(scenario, humans_after_goal=humans_after_goal, backend=backend,
+                                 **({} if cases is None else {"cases": cases}))
+    scen, variant = str(evaluation.scenario), evaluation.variant
     if source not in registry.SOURCES:
         raise ValueError(f"source must be one of {', '.join(registry.SOURCES)}, got {source!r}")
     what = (f"{method} ({_source_label(source, seed)}) on {scen}, humans after goal "
@@ -289,8 +292,7 @@ def load_evaluation(method: str, scenario: str, *, source: str = "authors",
                           "and caches it")
         raise missing("not in the cache")
     try:
-        res = rc.lookup(k, scen, humans_after_goal=humans_after_goal, backend=backend,
-                        cases=int(n), compute=False)
+        res = rc.lookup(k, evaluation.but(cases=n), compute=False)
     except rc.NotAvailable as err:
         raise missing(f"not in the cache for {n} cases ({str(err).split(': ', 1)[-1]})") \
             from None

@@ -16,15 +16,22 @@ from __future__ import annotations
 import csv
 import io
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from herdrl.repro.paper_values import COLUMNS, DISPLAY_NAMES, METRICS, PaperRow
-from herdrl.repro.stats import (RESAMPLES, SEED, CaseArrays, estimate, intervals,
-                                seed_level_interval)
+from herdrl.repro.stats import (
+    RESAMPLES,
+    SEED,
+    CaseArrays,
+    estimate,
+    intervals,
+    seed_level_interval,
+)
+from herdrl.sim.settings import EvalSettings
 from herdrl.util.atomic import atomic_write_text
 
 PAPER = "paper"
@@ -389,26 +396,31 @@ def write_plain(title: str, columns: Sequence[str], rows: Sequence[Sequence[str]
 
 # -- rows from evaluations (cached or computed) ---------------------------------------------
 
-def evaluation_rows(group: str, method: str, variant: str, scenario: str, *, table: str,
-                    sources: Sequence[str] = ("authors", "ours"), cases: int = 1000,
+def evaluation_rows(group: str, method: str, variant: str, evaluation: EvalSettings, *,
+                    table: str, sources: Sequence[str] = ("authors", "ours"),
                     st2_cases: int = 100, expect_ours: bool = True,
-                    settings: Sequence[str] = ("new-goal", "stop"), backend: str = "numba",
+                    humans_after_goal: Sequence[str] = ("new-goal", "stop"),
                     compute: bool = True, pending: str = "", resamples: int = RESAMPLES,
                     seed: int = SEED, log=print) -> list[Row]:
-    """The rows of one method in one scenario: the paper's (where it has one), then one per
-    checkpoint found (authors' release, ours per seed) and humans-after-goal setting, each
-    evaluated through herdrl.evaluation.results_cache (profile: the checkpoint's), or a "not available"
-    row naming the command that produces the checkpoint. expect_ours=False leaves out the ours
-    row of a method nobody has trained. With compute=False a checkpoint that is here but not
-    cached gives a "not evaluated yet (`pending`)" row."""
+    """The rows of one method in `evaluation`'s scenario: the paper's (where it has one), then
+    one per checkpoint found (authors' release, ours per seed) and humans-after-goal setting
+    (`humans_after_goal` replaces the one in `evaluation`; ST2 runs `st2_cases` cases instead
+    of evaluation.cases), each evaluated through herdrl.evaluation.results_cache (profile: the
+    checkpoint's), or a "not available" row naming the command that produces the checkpoint.
+    expect_ours=False leaves out the ours row of a method nobody has trained. With
+    compute=False a checkpoint that is here but not cached gives a "not evaluated yet
+    (`pending`)" row."""
     from herdrl.evaluation import results_cache as rc
     from herdrl.policies import registry
     from herdrl.repro.paper_values import paper_entry, paper_row
 
+    scenario = str(evaluation.scenario)
     entry = paper_entry(table, method, scenario)
     paper = paper_row(table, method, scenario)
     rows: list[Row] = [paper_table_row(group, entry)] if entry else []
-    n = st2_cases if method == "st2" else cases
+    fewer = method == "st2" and st2_cases < evaluation.cases
+    if method == "st2":
+        evaluation = evaluation.but(cases=st2_cases)
     for source in sources:
         label = registry.SOURCE_LABELS[source]
         if source == "authors" and registry.authors_path(method, variant) is None:
@@ -424,10 +436,10 @@ def evaluation_rows(group: str, method: str, variant: str, scenario: str, *, tab
                                     paper))
             log(f"{label} {method} {variant} {scenario}: {what}")
             continue
-        for setting in settings:
-            evaluated = [(k, _evaluated_row(rc, group, method, k, scenario, setting, n, cases,
-                                            paper, backend, compute, pending, resamples, seed,
-                                            log)) for k in known]
+        for setting in humans_after_goal:
+            how = _RowOptions(group, method, evaluation.but(humans_after_goal=setting), paper,
+                              fewer, compute, pending, resamples, seed, log)
+            evaluated = [(k, _evaluated_row(rc, how, k)) for k in known]
             rows += [row for _, row in evaluated]
             seeded = [(k.seed, row) for k, row in evaluated
                       if source == "ours" and row.arrays is not None]
@@ -437,15 +449,33 @@ def evaluation_rows(group: str, method: str, variant: str, scenario: str, *, tab
     return rows
 
 
-def _evaluated_row(rc, group, method, k, scenario, setting, n, cases, paper, backend, compute,
-                   pending, resamples, seed, log) -> Row:
+@dataclass(frozen=True)
+class _RowOptions:
+    """What evaluation_rows fixes for the rows of one setting: the group, the method, the
+    evaluation, the paper's row they are compared with, whether ST2 runs fewer cases than the
+    table, and the table's options."""
+
+    group: str
+    method: str
+    evaluation: EvalSettings
+    paper: PaperRow | None
+    fewer_cases: bool
+    compute: bool
+    pending: str
+    resamples: int
+    seed: int
+    log: Callable[[str], object]
+
+
+def _evaluated_row(rc, how: _RowOptions, k) -> Row:
     from herdrl.repro.paper_values import NOT_IN_PAPER
 
+    group, method, paper, log = how.group, how.method, how.paper, how.log
+    scenario, setting = how.evaluation.scenario, how.evaluation.humans_after_goal
     try:
-        res = rc.lookup(k, scenario, cases=n, humans_after_goal=setting, backend=backend,
-                        compute=compute)
+        res = rc.lookup(k, how.evaluation, compute=how.compute)
     except rc.NotComputed:
-        why = pending or "compute=False; the checkpoint is here"
+        why = how.pending or "compute=False; the checkpoint is here"
         log(f"{k.label} {method} {scenario} {setting}: not evaluated yet")
         return missing_row(group, method, k.label, setting, "not evaluated yet",
                            f"not evaluated yet: {why}", paper)
@@ -458,10 +488,11 @@ def _evaluated_row(rc, group, method, k, scenario, setting, n, cases, paper, bac
                      f"{res.meta['rebuilt_for']} (same state dict)")
     if method in NOT_IN_PAPER:
         notes.append("in the authors' release, not in the paper")
-    if n < cases:
-        notes.append(f"{n} test cases (ST2 acts ~100x slower)")
+    if how.fewer_cases:
+        notes.append(f"{how.evaluation.cases} test cases (ST2 acts ~100x slower)")
     row = result_row(group, method, k.label, setting, res.label,
-                     CaseArrays.from_records(res.records), paper, notes, resamples, seed)
+                     CaseArrays.from_records(res.records), paper, notes, how.resamples,
+                     how.seed)
     wall = res.meta.get("wall_time_s")
     log(f"{k.label} {method} {scenario} {setting}: {res.label}"
         + (f" (evaluation took {wall:.0f} s)" if wall else "")
