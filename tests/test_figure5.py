@@ -24,8 +24,9 @@ def test_settings_resolve_paths_and_cap_the_smoke_dpi(tmp_path, monkeypatch):
 
 @pytest.mark.parametrize("bad, message", [
     ({"case": -1}, "case must be a non-negative integer"), ({"case": 1.5}, "case must be"),
-    ({"phase": "exam"}, "unknown phase 'exam'"), ({"source": "mine"}, "unknown source"),
-    ({"humans_after_goal": "wander"}, "unknown humans_after_goal"),
+    ({"phase": "exam"}, "phase must be one of .*, got 'exam'"),
+    ({"source": "mine"}, "source must be one of"),
+    ({"humans_after_goal": "wander"}, "humans_after_goal must be one of"),
     ({"every": 0}, "every must be positive"), ({"dpi": -3}, "dpi must be positive")])
 def test_settings_reject_bad_parameters(bad, message):
     with pytest.raises(ValueError, match=message):

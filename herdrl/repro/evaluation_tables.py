@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 from herdrl.repro import paper_values as pv
 from herdrl.repro import tables as tb
-from herdrl.sim.config import HUMANS_AFTER_GOAL_CHOICES, Scenario
+from herdrl.sim.config import HUMANS_AFTER_GOAL_CHOICES, Scenario, check_choice
 from herdrl.sim.settings import ORCA_BACKENDS, EvalSettings
 
 TABLE_I_GROUPS: dict[str, str] = {"single": "Single robot, 5 humans (5H)",
@@ -46,9 +46,7 @@ class TableSettings:
             raise ValueError(f"humans_after_goal: expected settings among "
                              f"{', '.join(HUMANS_AFTER_GOAL_CHOICES)}, got "
                              f"{list(self.humans_after_goal)}")
-        if self.backend not in ORCA_BACKENDS:
-            raise ValueError(f"backend must be one of {', '.join(ORCA_BACKENDS)}, got "
-                             f"{self.backend!r}")
+        check_choice("backend", self.backend, ORCA_BACKENDS)
         for name in ("cases", "st2_cases", "resamples"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")

@@ -14,7 +14,7 @@ from herdrl.policies import registry
 from herdrl.repro import trajectories as tr
 from herdrl.repro.figure_files import relative
 from herdrl.repro.notebook_setup import under_root
-from herdrl.sim.config import HUMANS_AFTER_GOAL_CHOICES, EnvConfig
+from herdrl.sim.config import HUMANS_AFTER_GOAL_CHOICES, EnvConfig, check_choice
 from herdrl.sim.scenarios import PHASES
 
 SOURCES: tuple[str, ...] = ("authors", "ours", "auto")
@@ -62,14 +62,9 @@ class Figure5Settings:
     def __post_init__(self) -> None:
         if int(self.case) != self.case or self.case < 0:
             raise ValueError(f"case must be a non-negative integer, got {self.case!r}")
-        if self.phase not in PHASES:
-            raise ValueError(f"unknown phase {self.phase!r}: expected one of {', '.join(PHASES)}")
-        if self.source not in SOURCES:
-            raise ValueError(f"unknown source {self.source!r}: expected one of "
-                             f"{', '.join(SOURCES)}")
-        if self.humans_after_goal not in HUMANS_AFTER_GOAL_CHOICES:
-            raise ValueError(f"unknown humans_after_goal {self.humans_after_goal!r}: expected "
-                             f"one of {', '.join(HUMANS_AFTER_GOAL_CHOICES)}")
+        check_choice("phase", self.phase, PHASES)
+        check_choice("source", self.source, SOURCES)
+        check_choice("humans_after_goal", self.humans_after_goal, HUMANS_AFTER_GOAL_CHOICES)
         for name in ("every", "label_every", "dpi"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")

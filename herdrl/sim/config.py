@@ -12,6 +12,12 @@ from typing import Literal
 HumansAfterGoal = Literal["new-goal", "stop"]
 HUMANS_AFTER_GOAL_CHOICES: tuple[str, ...] = ("new-goal", "stop")
 
+
+def check_choice(name: str, value, choices) -> None:
+    """The one form of "not one of the known values" errors in settings objects."""
+    if value not in choices:
+        raise ValueError(f"{name} must be one of {', '.join(choices)}, got {value!r}")
+
 # Base seeds of the authors' benchmark (reference §1): case c of a phase uses seed base + c.
 TEST_SEED_BASE = 2100  # test case c -> np.random.seed(2100 + c), c in [0, 1000)
 VAL_SEED_BASE = 10  # validation case c -> np.random.seed(10 + c), c in [0, 1000)

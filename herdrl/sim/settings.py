@@ -15,7 +15,7 @@ from __future__ import annotations
 import operator
 from dataclasses import dataclass, fields, replace
 
-from herdrl.sim.config import HUMANS_AFTER_GOAL_CHOICES, EnvConfig, Scenario
+from herdrl.sim.config import HUMANS_AFTER_GOAL_CHOICES, EnvConfig, Scenario, check_choice
 from herdrl.sim.scenarios import _CAPACITY
 
 ORCA_BACKENDS: tuple[str, ...] = ("numba", "rvo2")
@@ -38,16 +38,9 @@ class EvalSettings:
         if not isinstance(self.scenario, Scenario):
             raise TypeError(f"EvalSettings.scenario must be a Scenario, got "
                             f"{self.scenario!r}: build the settings with EvalSettings.of(text)")
-        if self.humans_after_goal not in HUMANS_AFTER_GOAL_CHOICES:
-            raise ValueError(f"humans_after_goal must be one of "
-                             f"{', '.join(HUMANS_AFTER_GOAL_CHOICES)}, got "
-                             f"{self.humans_after_goal!r}")
-        if self.backend not in ORCA_BACKENDS:
-            raise ValueError(f"backend must be one of {', '.join(ORCA_BACKENDS)}, got "
-                             f"{self.backend!r}")
-        if self.phase not in EVAL_PHASES:
-            raise ValueError(f"phase must be one of {', '.join(EVAL_PHASES)}, got "
-                             f"{self.phase!r}")
+        check_choice("humans_after_goal", self.humans_after_goal, HUMANS_AFTER_GOAL_CHOICES)
+        check_choice("backend", self.backend, ORCA_BACKENDS)
+        check_choice("phase", self.phase, EVAL_PHASES)
         for name in ("first", "cases"):
             value = getattr(self, name)
             try:
