@@ -372,8 +372,10 @@ def plot_training_curves(variant: str, runs: list[Run], authors: dict[str, pd.Da
     if any(r.val is not None and "best" in r.val.columns for r in runs):
         handles.append(Line2D([], [], color="0.5", ls="none", marker="*", ms=10, mec="black",
                               mew=0.6, label="ours, best validation return (best.pt)"))
+    columns = 5 if bands else 6  # a band's label is longer
     if handles:
-        fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 6), fontsize=8,
+        fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), columns),
+                   fontsize=8,
                    frameon=False)
     scenario = TRAIN_SCENARIO[variant]
     what = (f"{len(runs)} run{'s' if len(runs) > 1 else ''} of ours" if runs
@@ -385,7 +387,7 @@ def plot_training_curves(variant: str, runs: list[Run], authors: dict[str, pd.Da
     if notice:  # said once, under the title, clear of the panels
         fig.text(0.5, 0.945, notice, ha="center", va="top", fontsize=9, color="0.25")
         top = 0.925
-    rows = (len(handles) + 5) // 6 if handles else 0
+    rows = -(-len(handles) // columns) if handles else 0
     fig.tight_layout(rect=(0, 0.035 * rows + 0.01, 1, top))
     return fig
 
@@ -393,7 +395,7 @@ def plot_training_curves(variant: str, runs: list[Run], authors: dict[str, pd.Da
 def _draw_band(ax, band: SeedBand, col: str, smooth: int) -> None:
     colour = method_colour(band.method)
     ax.fill_between(band.episode, _smooth(band.low[col], smooth),
-                    _smooth(band.high[col], smooth), color=colour, alpha=0.22, lw=0, zorder=2.5)
+                    _smooth(band.high[col], smooth), color=colour, alpha=0.3, lw=0, zorder=2.5)
     ax.plot(band.episode, _smooth(band.mean[col], smooth), color=colour, lw=1.6, zorder=3)
 
 
