@@ -29,7 +29,7 @@ def _fake_cache(monkeypatch, outcomes, *, known=("authors", "ours"), not_compute
     """rc as if `outcomes[method]` (statuses per case) were cached for every source in
     `known`; a method in `not_computed` has a checkpoint but no cached result."""
     def known_checkpoints(method, variant, source):
-        return [SimpleNamespace(method=method, source=source)] if source in known else []
+        return [SimpleNamespace(method=method, source=source, seed=0)] if source in known else []
 
     def lookup(k, evaluation, *, compute):
         if k.method in not_computed:
@@ -92,7 +92,7 @@ def test_missing_results_name_the_reason_untrained_before_pending(monkeypatch):
     # a pair where one side is untrained and the other pending reports the untrained one
     _fake_cache(monkeypatch, outcomes, known=("authors",), not_computed=("her-drl",))
     monkeypatch.setattr(rc, "known_checkpoints", lambda m, v, s: (
-        [SimpleNamespace(method=m, source=s)] if m == "her-drl" else []))
+        [SimpleNamespace(method=m, source=s, seed=0)] if m == "her-drl" else []))
     (row,) = ablation.build(ablation.Settings(cases=5), pairs=(PAIR,),
                             sources=("ours",)).csv_rows
     assert row["status"] == "not available" and "hor-drl" in row["note"]
@@ -120,3 +120,29 @@ def test_write_gives_md_tex_and_the_numbers_csv(monkeypatch, tmp_path):
 def test_settings_reject_bad_values(bad, message):
     with pytest.raises(ValueError, match=message):
         ablation.Settings(**bad)
+
+
+def test_ours_is_pooled_over_training_seeds(monkeypatch):
+    outcomes = {("her-drl", 0): ["success"] * 9 + ["collision"],
+                ("her-drl", 1): ["success"] * 7 + ["collision"] * 3,
+                ("hor-drl", 0): ["success"] * 6 + ["collision"] * 4}
+
+    def known_checkpoints(method, variant, source):
+        return [SimpleNamespace(method=method, seed=s, source=source)
+                for m, s in sorted(outcomes) if m == method] if source == "ours" else []
+
+    def lookup(k, evaluation, *, compute):
+        return SimpleNamespace(records=[_record(i, s) for i, s in
+                                        enumerate(outcomes[k.method, k.seed])], label="cached")
+
+    monkeypatch.setattr(rc, "known_checkpoints", known_checkpoints)
+    monkeypatch.setattr(rc, "lookup", lookup)
+    table = ablation.build(ablation.Settings(cases=10, resamples=300), pairs=(PAIR,),
+                           sources=("ours",))
+    (row,) = table.csv_rows
+    assert (row["seeds_a"], row["seeds_b"]) == ("0, 1", "0")
+    assert row["sr_a"] == pytest.approx(80.0) and row["sr_b"] == pytest.approx(60.0)
+    assert row["d_success_rate"] == pytest.approx(20.0)
+    assert row["d_success_rate_ci_low"] <= 20.0 <= row["d_success_rate_ci_high"]
+    assert table.cells[0][2] == "ours, seeds 0, 1 / 0"
+    assert any("ours, seeds 0, 1 / 0" in f and "dSR = +20.0 pp" in f for f in table.findings)

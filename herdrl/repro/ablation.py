@@ -100,6 +100,24 @@ def result_of(method: str, variant: str, scenario: str, source: str, settings: S
         return None, str(err)
 
 
+def seed_results_of(method: str, variant: str, scenario: str, settings: Settings):
+    """([(training seed, Result)], None) of our checkpoints of (method, variant), or
+    ([], the reason) where one is missing or not evaluated."""
+    known = rc.known_checkpoints(method, variant, "ours")
+    if not known:
+        return [], "not yet trained: " + registry.produce_command(method, variant, "ours")
+    evaluation = settings.evaluation(scenario)
+    results = []
+    for k in known:
+        try:
+            results.append((k.seed, rc.lookup(k, evaluation, compute=settings.compute)))
+        except rc.NotComputed:
+            return [], PENDING_REASON
+        except (rc.NotAvailable, ValueError) as err:
+            return [], str(err)
+    return results, None
+
+
 def paper_diff(metric: str, scenario: str, a: str, b: str) -> float | None:
     """A - B in the paper's Table I, None where the paper lacks either method."""
     pa, pb = pv.paper_value("I", a, scenario, metric), pv.paper_value("I", b, scenario, metric)
@@ -146,11 +164,57 @@ def _compared(table: Ablation, pair: Pair, label: str, source: str, ra, rb,
     table.csv_rows.append(row)
 
 
+def _pooled(table: Ablation, pair: Pair, seeds_a: list, seeds_b: list, resamples: int) -> None:
+    """Our A - B pooled over training seeds: the mean over each method's seeds, its interval
+    resampling each method's seeds and the shared test cases (claims.SeedsSource)."""
+    from herdrl.repro.claims import SeedsSource
+
+    runs = {(pair.a, pair.scenario): [r.records for _, r in seeds_a],
+            (pair.b, pair.scenario): [r.records for _, r in seeds_b]}
+    src = SeedsSource("ours", runs, resamples=resamples, min_seeds=1)
+    names = [", ".join(str(s) for s, _ in seeds) for seeds in (seeds_a, seeds_b)]
+    label = f"ours, seeds {names[0]} / {names[1]}"
+    n = len(set.intersection(*({r.case for r in recs} for recs in
+                                 runs[pair.a, pair.scenario] + runs[pair.b, pair.scenario])))
+    row = {"scenario": pair.scenario, "a": pair.a, "b": pair.b, "source": "ours",
+           "status": f"pooled over seeds {names[0]} / {names[1]}", "cases": n,
+           "seeds_a": names[0], "seeds_b": names[1]}
+    texts = []
+    for metric in pv.METRICS:
+        digits = pv.COLUMNS[metric][4]
+        e = src.diff(pair.a, pair.b, pair.scenario, metric)
+        row.update({f"d_{metric}": e.value, f"d_{metric}_ci_low": e.low,
+                    f"d_{metric}_ci_high": e.high,
+                    f"d_{metric}_paper": paper_diff(metric, pair.scenario, pair.a, pair.b)})
+        texts.append(f"{tb.fmt(e.value, digits, sign=True)} [{tb.fmt(e.low, digits, sign=True)}, "
+                     f"{tb.fmt(e.high, digits, sign=True)}]")
+        if metric in FINDING_METRICS:
+            sig = "excludes" if e.resolved else "includes"
+            table.findings.append(
+                f"{pair.scenario} {pair.name} ({label}): d{pv.COLUMNS[metric][0]} = "
+                f"{e.value:+.1f} pp, 95% CI [{e.low:+.1f}, {e.high:+.1f}] {sig} 0")
+    sr_a = src.value(pair.a, pair.scenario, "success_rate")
+    sr_b = src.value(pair.b, pair.scenario, "success_rate")
+    row.update({"sr_a": sr_a, "sr_b": sr_b})
+    pd_sr = paper_diff("success_rate", pair.scenario, pair.a, pair.b)
+    table.cells.append([pair.scenario, pair.name, label, str(n), f"{sr_a:.1f} / {sr_b:.1f}"]
+                       + texts + ["–", tb.fmt(pd_sr, 1, sign=True),
+                                  "mean over seeds; interval over seeds and cases"])
+    table.csv_rows.append(row)
+
+
 def build(settings: Settings, pairs=PAIRS, sources=SOURCES) -> Ablation:
-    """Every pair under every source, in that order (a row per pair and source)."""
+    """Every pair under every source, in that order (a row per pair and source); ours pooled
+    over training seeds where either method has more than one."""
     table = Ablation()
     for pair in pairs:
         for source in sources:
+            if source == "ours":
+                (sa, why_a), (sb, why_b) = (seed_results_of(m, pair.variant, pair.scenario,
+                                                            settings) for m in (pair.a, pair.b))
+                if sa and sb and max(len(sa), len(sb)) > 1:
+                    _pooled(table, pair, sa, sb, settings.resamples)
+                    continue
             (ra, why_a), (rb, why_b) = (result_of(m, pair.variant, pair.scenario, source,
                                                   settings) for m in (pair.a, pair.b))
             label = registry.SOURCE_LABELS[source]
@@ -166,6 +230,9 @@ def notes(settings: Settings) -> list[str]:
     return [("d = A - B on the same cases; 95% CI: paired bootstrap over cases (2000 resamples, "
              "seed 0). dTime compares the mean time of each method's own successes."),
             "paper dSR: the difference of the two methods' SR in the paper's Table I.",
+            ("ours, seeds X / Y: pooled over our training seeds where either method has more "
+             "than one: each side is the mean over its seeds, and the interval resamples each "
+             "method's seeds and the shared test cases (herdrl.repro.claims.SeedsSource)."),
             ("The no-category ablation removes only the category flag: HeR/HoR still split "
              "humans from robots by position, with separate embedding MLPs, so 'no category' "
              "keeps the type information."),
