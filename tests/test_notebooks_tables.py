@@ -16,6 +16,7 @@ from herdrl.evaluation import results_cache as rc
 from herdrl.repro import claims as cl
 from herdrl.repro import paper_values as pv
 from herdrl.repro import reproduce
+from herdrl.repro import tables as tb
 from herdrl.sim.settings import EvalSettings
 
 
@@ -69,10 +70,15 @@ def test_table1_has_every_row(smoke, monkeypatch):
         assert {r["method"] for r in group} == set(methods)
         for method in methods:
             mine = [r for r in group if r["method"] == method]
-            sources = {r["source"].split(" seed")[0] for r in mine}
+            sources = {"ours" if r["source"] == tb.SEED_MEAN else r["source"].split(" seed")[0]
+                       for r in mine}
             expected = {"authors' release", "ours"} | (
                 set() if method in pv.NOT_IN_PAPER else {"paper"})
             assert sources == expected, (method, sources)
+            for mean in (r for r in mine if r["source"] == tb.SEED_MEAN):  # >= 2 seed rows
+                seeds = [r for r in mine if r["source"].startswith("ours seed")
+                         and r["humans_after_goal"] == mean["humans_after_goal"]]
+                assert len(seeds) == len(mean["seeds"].split()) >= 2, (method, mean["seeds"])
             paper = [r for r in mine if r["source"] == "paper"]
             if paper:  # the paper's digits as printed
                 assert paper[0]["success_rate"] == pv.printed(
