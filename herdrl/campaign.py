@@ -429,6 +429,20 @@ def evaluate_run(run: Run, evaluation: Evaluation, log=print) -> int:
     return computed
 
 
+def evaluate_finished(plan: Plan, evaluation: Evaluation, log=print) -> int:
+    """Evaluate every finished run of the plan whose evaluations are not all cached, in this
+    process, one after the other; train nothing (`--evaluate-only`). Returns the exit status."""
+    if not evaluation.enabled:
+        raise ValueError("--evaluate-only and --no-eval contradict each other")
+    finished = [run for run in plan.runs if run_status(run).state == "finished"]
+    todo = [run for run in finished if missing_evaluations(run, evaluation)]
+    log(f"{len(finished)} of {len(plan.runs)} runs finished, {len(todo)} with evaluations to run")
+    for run in todo:
+        computed = evaluate_run(run, evaluation, log)
+        log(f"{run.name}: {computed} evaluation(s) computed")
+    return 0
+
+
 # -- one job --------------------------------------------------------------------------------
 
 def execute(run: Run, evaluation: Evaluation, log=print) -> dict:
@@ -888,6 +902,8 @@ def _campaign_cli(args) -> int:
                   cpus=args.slurm_cpus, mem_gb=args.slurm_mem_gb,
                   setup=tuple(args.slurm_setup),
                   extra=tuple(_key_value(kv) for kv in args.slurm_param))
+    if args.evaluate_only:
+        return evaluate_finished(plan, evaluation)
     if args.table is not None:
         from herdrl.util.atomic import atomic_write_text
 

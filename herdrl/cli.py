@@ -196,6 +196,9 @@ def build_parser() -> argparse.ArgumentParser:
                       help="list the runs and where each stands; submit nothing (with "
                            "--cluster slurm: print the sbatch script too)")
     camp.add_argument("--no-eval", action="store_true", help="train only, evaluate nothing")
+    camp.add_argument("--evaluate-only", action="store_true",
+                      help="evaluate the finished runs that lack evaluations, here, one after "
+                           "the other; train nothing")
     camp.add_argument("--table", default=None, metavar="FILE",
                       help="write a Markdown table of the runs (state, training wall time, best "
                            "validation) to FILE and exit; submits nothing")

@@ -329,3 +329,24 @@ def test_the_runs_table_reports_state_wall_time_and_best_validation(tmp_path, ca
     out = tmp_path / "runs.md"
     assert main(["campaign", str(plan_file), "--table", str(out)]) == 0
     assert out.read_text().endswith(table)
+
+
+def test_evaluate_only_evaluates_the_finished_runs_and_trains_nothing(tmp_path, monkeypatch):
+    plan_file = tmp_path / "p.toml"
+    plan_file.write_text('runs_dir = "runs"\n[[group]]\nscenario = "3H1O"\n'
+                         'methods = ["her-drl", "hor-drl"]\nseeds = [0]\n')
+    plan = read_plan(plan_file)
+    done, partial = plan.runs
+    _write(done.folder, 15_000, train=[(15_000, 100.0)], val=[0, 15_000], best=True)
+    _write(partial.folder, 15_000, train=[(100, 10.0)], last=True)
+    evaluated, missing = [], {done.name: ["one target"]}
+    monkeypatch.setattr(campaign, "missing_evaluations", lambda run, ev: missing.get(run.name, []))
+    monkeypatch.setattr(campaign, "evaluate_run",
+                        lambda run, ev, log: evaluated.append(run.name) or 1)
+    monkeypatch.setattr(campaign, "execute", lambda *a, **k: pytest.fail("nothing is trained"))
+    assert main(["campaign", str(plan_file), "--evaluate-only"]) == 0
+    assert evaluated == [done.name]
+    missing.clear()  # all cached: nothing to do
+    assert main(["campaign", str(plan_file), "--evaluate-only"]) == 0
+    assert evaluated == [done.name]
+    assert main(["campaign", str(plan_file), "--evaluate-only", "--no-eval"]) == 2
