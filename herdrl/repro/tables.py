@@ -93,7 +93,7 @@ class Row:
     best: dict = field(default_factory=dict)  # metric -> bool
     extra: dict = field(default_factory=dict)  # other numbers for the CSV (e.g. timeout_rate)
     detail: bool = False  # a per-seed row summarised by a seed-mean row: in the CSV only
-    arrays: CaseArrays | None = field(default=None, repr=False)  # the per-case results
+    arrays: CaseArrays | None = field(default=None, repr=False, compare=False)  # per-case results
 
     @property
     def label(self) -> str:
