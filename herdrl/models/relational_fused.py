@@ -25,38 +25,21 @@ transposed; op(b) likewise with b stored (k, n) or (n, k).
 from __future__ import annotations
 
 import logging
-import os
 import threading
 from typing import NamedTuple
 
-import llvmlite.binding as llvm
 import numpy as np
 import torch
-from numba import njit, types
+from numba import njit
 
+from herdrl.models.blas import (  # noqa: F401 - HAVE_SGEMM, SGEMM_MISSING are read from here too
+    HAVE_SGEMM,
+    SGEMM_MISSING,
+    _gemm,
+    _scratch,
+    sgemm_agrees_with_torch,
+)
 from herdrl.models.common import SELF_DIM, check_rows
-
-
-def _load_sgemm() -> str:
-    """Load libtorch_cpu.so into numba's symbol space; '' if it exports `sgemm_`, else why not."""
-    lib = os.path.join(os.path.dirname(torch.__file__), "lib", "libtorch_cpu.so")
-    if not os.path.exists(lib):
-        return f"no {lib} (a torch build without libtorch_cpu.so)"
-    try:
-        llvm.load_library_permanently(lib)
-    except RuntimeError as e:
-        return f"{lib} could not be loaded ({e})"
-    if not llvm.address_of_symbol("sgemm_"):
-        return f"{lib} exports no BLAS sgemm_"
-    return ""
-
-
-SGEMM_MISSING = _load_sgemm()  # why the compiled code cannot call sgemm_, '' when it can
-HAVE_SGEMM = not SGEMM_MISSING
-# Fortran BLAS: every argument by pointer (transa, transb, m, n, k, alpha, a, lda, b, ldb,
-# beta, c, ldc); LP64 (32-bit) integers, as torch's MKL uses
-_sgemm = types.ExternalFunction("sgemm_", types.void(*([types.voidptr] * 13)))
-_NO, _TRANS = 78, 84  # 'N', 'T'
 
 
 class Layout(NamedTuple):
@@ -111,61 +94,12 @@ def fused_available() -> bool:
     return fused_fence().ok
 
 
-def sgemm_agrees_with_torch() -> bool:
-    """A cheap first look (before the fence runs whole steps): sgemm_ called as `_gemm` calls
-    it gives torch.mm's product, with every transpose combination; an ILP64 or otherwise
-    different BLAS fails here."""
-    g = torch.Generator().manual_seed(0)
-    a, b = torch.randn(5, 3, generator=g), torch.randn(3, 4, generator=g)
-    s = _scratch()
-    for ta in (False, True):
-        for tb in (False, True):
-            aa = (a.t() if ta else a).contiguous().numpy().ravel()
-            bb = (b.t() if tb else b).contiguous().numpy().ravel()
-            c = np.zeros(20, np.float32)
-            _gemm(ta, tb, 5, 4, 3, aa, bb, c, 0.0, s)
-            if not np.allclose(c, (a @ b).numpy().ravel(), rtol=1e-5, atol=1e-5):
-                return False
-    return True
-
-
-class _Scratch(NamedTuple):
-    """The by-pointer arguments of one sgemm_ call: dimensions, alpha / beta, 'N' / 'T'."""
-
-    ints: np.ndarray  # int32 (8,)
-    floats: np.ndarray  # float32 (2,)
-    flags: np.ndarray  # uint8 (2,)
-
-
-@njit(cache=True)
-def _scratch():
-    return _Scratch(np.empty(8, np.int32), np.empty(2, np.float32), np.empty(2, np.uint8))
-
-
-@njit(cache=True)
-def _gemm(ta, tb, m, n, k, a, b, c, beta, s):
-    if m == 0 or n == 0:
-        return
-    ints, floats, flags = s.ints, s.floats, s.flags
-    # row-major c = op(a) op(b) is column-major c^T = op(b)^T op(a)^T: swap the operands
-    ints[0], ints[1], ints[2] = n, m, k
-    ints[3] = k if tb else n  # leading dimension of b as stored
-    ints[4] = m if ta else k  # of a
-    ints[5] = n
-    flags[0] = _TRANS if tb else _NO
-    flags[1] = _TRANS if ta else _NO
-    floats[0], floats[1] = 1.0, beta
-    _sgemm(flags[0:].ctypes, flags[1:].ctypes, ints[0:].ctypes, ints[1:].ctypes,
-           ints[2:].ctypes, floats[0:].ctypes, b.ctypes, ints[3:].ctypes, a.ctypes,
-           ints[4:].ctypes, floats[1:].ctypes, c.ctypes, ints[5:].ctypes)
-
-
 @njit(cache=True)
 def _relu(x):
     zero = np.float32(0.0)
     for r in range(x.size):  # a select, not a branch: it vectorises, and keeps NaN
         v = x[r]
-        x[r] = zero if v < zero else v
+        x[r] = max(v, zero)
 
 
 @njit(cache=True)
