@@ -155,12 +155,13 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--val-workers", type=int, choices=(0, 1), default=None,
                     help="1 (default): validate in a second process beside training (same "
                          "results); 0: in the training process")
-    tr.add_argument("--backward", choices=("auto", "fused", "kernel", "autograd"),
+    tr.add_argument("--backward", choices=("auto", "fused", "kernel", "compiled", "autograd"),
                     default=None,
                     help="learning step (herdrl/learn/updates.py): for HeR/HoR-DRL 'fused' (one "
                          "compiled call; what 'auto', the default, picks where torch exports "
                          "BLAS sgemm_) or 'kernel' (the same maths as torch ops, bitwise "
-                         "equal); or torch autograd")
+                         "equal); for LM-SARL / LSTM-RL 'compiled' (one compiled call, what "
+                         "'auto' picks there); or torch autograd (the other methods)")
     tr.add_argument("--profile", choices=PROFILES, default=None, help="default paper")
     tr.add_argument("--humans-after-goal", choices=HUMANS_AFTER_GOAL_CHOICES, default=None,
                     help=f"default {EnvConfig.humans_after_goal}")

@@ -78,13 +78,14 @@ from herdrl.learn.run_folder import (
     TrainingState,
     load_training_state,
 )
-from herdrl.learn.updates import make_update
+from herdrl.learn.updates import CompiledUpdate, make_update
 from herdrl.learn.validation import (  # noqa: F401 - benchmarks import validation_summary here
     Validations,
     acting_policy,
     validation_summary,
 )
 from herdrl.models import FRAMES, METHODS, build_model
+from herdrl.models.compiled_step import use_compiled_inference
 from herdrl.policies.observation import current_rows
 from herdrl.policies.value_policy import ValuePolicy, epsilon_greedy
 from herdrl.sim.config import EnvConfig, Scenario
@@ -130,6 +131,9 @@ class Trainer:
         self.target.load_state_dict(self.model.state_dict())
         self.target.requires_grad_(False)
         self.learner = make_update(self.model, cfg.learning_rate, cfg.backward)
+        if isinstance(self.learner, CompiledUpdate):  # acting and TD targets compiled too
+            for net in (self.model, self.target):
+                use_compiled_inference(net)
         self.optimizer = self.learner.optimizer
         self.policy = acting_policy(cfg, self.model)
         self.spec = self.policy.spec

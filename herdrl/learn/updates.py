@@ -3,7 +3,9 @@
 Two implementations of the same step, chosen by `make_update(model, lr, backward)`:
 - `AutogradUpdate`: loss.backward(), then torch's fused Adam over the model's parameters.
 - `KernelUpdate` (HeR-DRL / HoR-DRL, i.e. `RelationalValueNet`): the hand-written backward of
-  `herdrl.models.relational_kernel`. The model's parameters become views into one flat buffer,
+  `herdrl.models.relational_kernel`; `FusedUpdate` runs the same as one compiled call.
+- `CompiledUpdate` (LM-SARL, LSTM-RL): forward and backward as one compiled call
+  (`herdrl.models.compiled_step`), checked against autograd within 1e-4, not bit for bit. The model's parameters become views into one flat buffer,
   so Adam is one call of the same fused kernel over all of them (Adam is elementwise: the update
   is per-parameter Adam's). tests/test_updates.py checks both against each other.
 
@@ -16,6 +18,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from herdrl.models.compiled_step import CompiledValueNet, compiled_available
+from herdrl.models.compiled_step import parameter_order as model_order
 from herdrl.models.flat_parameters import flatten_parameters, kernel_views
 from herdrl.models.graph_conv import RelationalValueNet
 from herdrl.models.relational_fused import (
@@ -25,7 +29,7 @@ from herdrl.models.relational_fused import (
 )
 from herdrl.models.relational_kernel import RelationalKernel
 
-BACKWARDS = ("auto", "autograd", "kernel", "fused")
+BACKWARDS = ("auto", "autograd", "kernel", "fused", "compiled")
 
 
 def squeeze_frames(x: torch.Tensor) -> torch.Tensor:
@@ -40,6 +44,23 @@ class _RowsStep:
         i = torch.from_numpy(idx)
         return self.step(squeeze_frames(states.index_select(0, i)),
                          targets.index_select(0, i)).item()
+
+
+def flat_adam(optimizer: torch.optim.Adam, flat: torch.Tensor) -> None:
+    """optimizer.step() for an Adam over the one flat buffer `flat`, minus its Python
+    bookkeeping: the same fused kernel on the same state tensors (torch.optim.Adam's
+    `_fused_adam` for one parameter)."""
+    state = optimizer.state[flat]
+    if not state or not hasattr(torch, "_fused_adam_"):
+        optimizer.step()  # creates the state on the first call
+        return
+    group = optimizer.param_groups[0]
+    state["step"].add_(1)
+    torch._fused_adam_([flat.data], [flat.grad], [state["exp_avg"]],
+                       [state["exp_avg_sq"]], [], [state["step"]], amsgrad=False,
+                       lr=group["lr"], beta1=group["betas"][0], beta2=group["betas"][1],
+                       weight_decay=group["weight_decay"], eps=group["eps"],
+                       maximize=False, grad_scale=None, found_inf=None)
 
 
 class AutogradUpdate(_RowsStep):
@@ -76,19 +97,7 @@ class KernelUpdate(_RowsStep):
         return diff.square().mean()
 
     def _adam(self) -> None:
-        """optimizer.step(), minus its Python bookkeeping: the same fused kernel on the same
-        state tensors (torch.optim.Adam's `_fused_adam` for one parameter)."""
-        state = self.optimizer.state[self.flat]
-        if not state or not hasattr(torch, "_fused_adam_"):
-            self.optimizer.step()  # creates the state on the first call
-            return
-        group = self.optimizer.param_groups[0]
-        state["step"].add_(1)
-        torch._fused_adam_([self.flat.data], [self.flat.grad], [state["exp_avg"]],
-                           [state["exp_avg_sq"]], [], [state["step"]], amsgrad=False,
-                           lr=group["lr"], beta1=group["betas"][0], beta2=group["betas"][1],
-                           weight_decay=group["weight_decay"], eps=group["eps"],
-                           maximize=False, grad_scale=None, found_inf=None)
+        flat_adam(self.optimizer, self.flat)
 
 
 class FusedUpdate(KernelUpdate):
@@ -110,9 +119,36 @@ class FusedUpdate(KernelUpdate):
         return float(loss)
 
 
+class CompiledUpdate(_RowsStep):
+    """LM-SARL / LSTM-RL: the parameters become views into one flat buffer (in the model's
+    own order), the compiled step writes the gradients into its .grad, and Adam is one fused
+    call over it."""
+
+    def __init__(self, model: nn.Module, lr: float):
+        if not compiled_available(model):
+            raise ValueError(f"no compiled step for {getattr(model, 'name', type(model).__name__)}"
+                             f" here (it exists for LM-SARL and LSTM-RL where torch exports "
+                             f"BLAS sgemm_); use backward='autograd'")
+        self.model = model
+        self.flat, _ = flatten_parameters(model, model_order(model))
+        self.net = CompiledValueNet(model, self.flat)
+        self.optimizer = torch.optim.Adam([self.flat], lr=lr, fused=True)
+
+    def step(self, states: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+        loss = self.net.step(states, targets)
+        flat_adam(self.optimizer, self.flat)
+        return torch.tensor(loss)
+
+    def step_rows(self, states: torch.Tensor, targets: torch.Tensor, idx) -> float:
+        loss = self.net.step_rows(states, targets, idx)
+        flat_adam(self.optimizer, self.flat)
+        return loss
+
+
 def make_update(model: nn.Module, lr: float, backward: str = "auto"):
-    """'fused' or 'kernel' (HeR/HoR only), 'autograd', or 'auto' = the fastest that exists
-    for the model: fused where `fused_available()` (the compiled step trains bit for bit like
+    """'fused' or 'kernel' (HeR/HoR only), 'compiled' (LM-SARL, LSTM-RL), 'autograd', or
+    'auto' = the fastest that exists for the model: compiled for LM-SARL / LSTM-RL where
+    sgemm_ is exported; for HeR/HoR fused where `fused_available()` (the compiled step trains bit for bit like
     the kernel in this process: relational_fused's fence, checked once; if not, one logged line
     says why), else kernel, else autograd. 'fused' where the fence failed is a ValueError."""
     if backward not in BACKWARDS:
@@ -122,4 +158,6 @@ def make_update(model: nn.Module, lr: float, backward: str = "auto"):
         return FusedUpdate(model, lr)
     if backward == "kernel" or (backward == "auto" and relational):
         return KernelUpdate(model, lr)
+    if backward == "compiled" or (backward == "auto" and compiled_available(model)):
+        return CompiledUpdate(model, lr)
     return AutogradUpdate(model, lr)

@@ -1,0 +1,119 @@
+"""The compiled learning step and forward of the baselines (LM-SARL, LSTM-RL), behind one class.
+
+`CompiledValueNet(model, flat)` binds one model whose parameters are views into the flat
+buffer `flat` (flatten_parameters, in the model's own parameter order); `step` /
+`step_rows` write the gradients of MSE(V(s), y) into flat.grad and return the loss, `value`
+is V without gradients. Each method's maths lives in its own module (lm_sarl_compiled.py,
+lstm_rl_compiled.py); this one checks inputs and dispatches. The paths are checked against
+autograd within a tolerance (tests/test_compiled_baselines.py), not bit for bit.
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+
+from herdrl.models import lm_sarl_compiled, lstm_rl_compiled
+from herdrl.models.blas import HAVE_SGEMM, SGEMM_MISSING
+from herdrl.models.common import check_rows
+
+KERNELS = {"lm-sarl": lm_sarl_compiled, "lstm-rl": lstm_rl_compiled}
+# where the compiled forward beats torch's for acting (benchmarks/bench_compiled.py); for
+# LSTM-RL torch's vectorised sigmoid / tanh win, so it keeps torch's forward
+FASTER_INFERENCE = ("lm-sarl",)
+
+
+def compiled_available(model: nn.Module) -> bool:
+    """True if `model` has a compiled step and this torch build exports sgemm_."""
+    return HAVE_SGEMM and getattr(model, "name", None) in KERNELS
+
+
+def parameter_spans(model: nn.Module) -> dict:
+    """name -> (offset, size) of the model's parameters packed in their own order."""
+    spans, offset = {}, 0
+    for name, p in model.named_parameters():
+        spans[name] = (offset, p.numel())
+        offset += p.numel()
+    return spans
+
+
+def parameter_order(model: nn.Module) -> list[str]:
+    return [name for name, _ in model.named_parameters()]
+
+
+def _gather(S: np.ndarray, T: np.ndarray, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return np.ascontiguousarray(S[idx, 0]), np.ascontiguousarray(T[idx])
+
+
+class CompiledValueNet:
+    """The compiled step / forward of one LM-SARL or LSTM-RL model (see the module docstring)."""
+
+    def __init__(self, model: nn.Module, flat: torch.Tensor | None = None):
+        name = getattr(model, "name", type(model).__name__)
+        if name not in KERNELS:
+            raise ValueError(f"no compiled step for {name}; it exists for {sorted(KERNELS)}")
+        if not HAVE_SGEMM:
+            raise ValueError(f"the compiled step cannot run: {SGEMM_MISSING}")
+        self.model, self.kernel = model, KERNELS[name]
+        self.layout = self.kernel.layout(model, parameter_spans(model))
+        self.P = flat.detach().numpy() if flat is not None else None
+        self.G = flat.grad.numpy() if flat is not None and flat.grad is not None else None
+
+    def _rows(self, states: torch.Tensor) -> np.ndarray:
+        check_rows(states, self.model.input_dim, self.model.name)
+        if states.dtype != torch.float32:
+            raise ValueError(f"{self.model.name} (compiled) expects float32 rows, "
+                             f"got {states.dtype}")
+        return states.detach().contiguous().numpy()
+
+    def step(self, states: torch.Tensor, targets: torch.Tensor) -> float:
+        if self.G is None:
+            raise ValueError("CompiledValueNet.step needs a flat buffer with a .grad")
+        x = self._rows(states)
+        if x.shape[0] == 0:
+            raise ValueError("a learning step needs at least one sample")
+        if targets.shape != (x.shape[0],) or targets.dtype != torch.float32:
+            raise ValueError(f"targets must be float32 of shape ({x.shape[0]},), got "
+                             f"{targets.dtype} {tuple(targets.shape)}")
+        y = targets.detach().contiguous().numpy()
+        return float(self.kernel.step(x, y, self.P, self.G, *self.layout))
+
+    def step_rows(self, states: torch.Tensor, targets: torch.Tensor, idx: np.ndarray) -> float:
+        """step() on states[idx, 0], targets[idx] of replay storage (C, 1, N, D) and (C,)."""
+        if states.dim() != 4 or states.shape[1] != 1 or targets.shape != states.shape[:1]:
+            raise ValueError(f"replay storage must be (C, 1, N, D) states with (C,) targets, "
+                             f"got {tuple(states.shape)} and {tuple(targets.shape)}")
+        idx = np.asarray(idx, dtype=np.int64)
+        if idx.ndim != 1 or idx.size == 0 or idx.min() < 0 or idx.max() >= len(states):
+            raise ValueError(f"minibatch indices must be a non-empty 1-D array in "
+                             f"[0, {len(states)})")
+        x, y = _gather(states.numpy(), targets.numpy(), idx)
+        return self.step(torch.from_numpy(x), torch.from_numpy(y))
+
+    def value(self, states: torch.Tensor, P: np.ndarray | None = None) -> torch.Tensor:
+        """V(states) (B,) with the weights P (default: the bound flat buffer)."""
+        P = self.P if P is None else P
+        x = self._rows(states)
+        if x.shape[0] == 0:
+            return torch.zeros(0)
+        return torch.from_numpy(self.kernel.value(x, P, *self.layout))
+
+
+def use_compiled_inference(model: nn.Module) -> bool:
+    """Let `model` compute V without gradients through the compiled forward where that is
+    faster (FASTER_INFERENCE); returns whether it does. For the trainer's own networks only:
+    evaluation and validation build their models afresh, with torch's forward."""
+    if not (compiled_available(model) and model.name in FASTER_INFERENCE):
+        return False
+    model.compiled_inference = True
+    return True
+
+
+def packed_value(model: nn.Module, states: torch.Tensor) -> torch.Tensor:
+    """V(states) through the compiled forward, with the model's current weights packed into
+    the flat layout on this call (so no copy can go stale)."""
+    net = model.__dict__.get("_compiled_net")
+    if net is None:
+        net = model.__dict__["_compiled_net"] = CompiledValueNet(model)
+    flat = torch.cat([p.detach().reshape(-1) for p in model.parameters()])
+    return net.value(states, flat.numpy())

@@ -1,0 +1,201 @@
+"""The compiled learning steps of LM-SARL and LSTM-RL (herdrl/models/compiled_step.py) against
+torch autograd on the same batch, and the trainer's use of them.
+
+Tolerance: loss and value within 1e-5 relative; every gradient within 1e-4 of autograd's,
+relative to that parameter's largest autograd gradient entry, or, for a parameter whose
+gradient is zero in exact arithmetic (LM-SARL's last attention bias: softmax ignores a shift)
+and so pure rounding in both, within 1e-4 of the model's largest gradient entry.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from herdrl.learn.updates import AutogradUpdate, CompiledUpdate, make_update
+from herdrl.models import build_model
+from herdrl.models.blas import HAVE_SGEMM
+from herdrl.models.compiled_step import (
+    CompiledValueNet,
+    packed_value,
+    parameter_order,
+    use_compiled_inference,
+)
+from herdrl.models.flat_parameters import flatten_parameters
+
+pytestmark = pytest.mark.skipif(not HAVE_SGEMM, reason="this torch build exports no sgemm_")
+
+METHODS = ("lm-sarl", "lstm-rl")
+ZERO_GRADIENT = {"attention.4.bias"}  # LM-SARL's score bias: the softmax ignores a shift
+# (variant, humans, other robots): the paper's two settings, a 20-human scene, 0 and 1 other
+# robots in the multi-robot variant, and a single agent
+SCENES = [("single", 5, 0), ("multi", 5, 2), ("multi", 20, 1), ("multi", 5, 0),
+          ("multi", 3, 1), ("single", 1, 0)]
+
+
+def _pair(method, variant, humans, others, seed=0):
+    torch.manual_seed(seed)
+    model = build_model(method, variant, humans, others)
+    reference = build_model(method, variant, humans, others)
+    reference.load_state_dict(model.state_dict())
+    flat, spans = flatten_parameters(model, parameter_order(model))
+    return model, reference, flat, spans
+
+
+def _batch(model, n, b=37, seed=1):
+    g = torch.Generator().manual_seed(seed)
+    return torch.randn(b, n, model.input_dim, generator=g), torch.randn(b, generator=g)
+
+
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("scene", SCENES, ids=lambda s: f"{s[0]}-{s[1]}H{s[2]}O")
+def test_loss_value_and_every_gradient_equal_autograds(method, scene):
+    variant, humans, others = scene
+    model, reference, flat, spans = _pair(method, variant, humans, others)
+    states, targets = _batch(model, humans + others)
+    loss = CompiledValueNet(model, flat).step(states, targets)
+    ref_loss = torch.nn.functional.mse_loss(reference(states), targets)
+    ref_loss.backward()
+    assert abs(loss - ref_loss.item()) <= 1e-5 * ref_loss.item()
+    grads = {n: p.grad for n, p in reference.named_parameters()}
+    overall = max(g.abs().max().item() for g in grads.values())
+    for name, ref in grads.items():
+        offset, size = spans[name]
+        ours = flat.grad[offset:offset + size].view_as(ref)
+        scale = ref.abs().max().item()
+        if scale < 1e-6 * overall:  # zero in exact arithmetic: both are rounding
+            scale = overall
+        err = (ours - ref).abs().max().item() / scale
+        assert err <= 1e-4, f"{name}: relative error {err:.2e}"
+    with torch.no_grad():
+        want = reference(states)
+    got = CompiledValueNet(model, flat).value(states)
+    assert torch.allclose(got, want, rtol=1e-5, atol=1e-6 * want.abs().max().item())
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_a_wrong_gradient_would_be_caught(method):
+    """The check above can fail: perturbing one weight of the compiled copy moves its loss and
+    gradients away from autograd's."""
+    model, reference, flat, spans = _pair(method, "multi", 5, 2)
+    with torch.no_grad():
+        flat[0] += 0.5
+    states, targets = _batch(model, 7)
+    CompiledValueNet(model, flat).step(states, targets)
+    torch.nn.functional.mse_loss(reference(states), targets).backward()
+    name = parameter_order(model)[0]
+    offset, size = spans[name]
+    ref = dict(reference.named_parameters())[name].grad
+    assert (flat.grad[offset:offset + size].view_as(ref) - ref).abs().max() > 1e-4 * ref.abs().max()
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_adam_steps_follow_autograd(method):
+    """Ten Adam steps through CompiledUpdate and through AutogradUpdate from the same weights
+    end at the same weights (within float32 rounding, 1e-4 of the largest weight)."""
+    torch.manual_seed(3)
+    a = build_model(method, "multi", 5, 2)
+    b = build_model(method, "multi", 5, 2)
+    b.load_state_dict(a.state_dict())
+    compiled, autograd = CompiledUpdate(a, 1e-3), AutogradUpdate(b, 1e-3)
+    for k in range(10):
+        states, targets = _batch(a, 7, b=100, seed=10 + k)
+        la, lb = compiled.step(states, targets), autograd.step(states, targets)
+        assert abs(la.item() - lb.item()) <= 1e-4 * lb.item()
+    for (name, p), (_, q) in zip(a.named_parameters(), b.named_parameters()):
+        if name in ZERO_GRADIENT:  # Adam turns rounding noise into +-lr steps both ways
+            assert (p - q).abs().max() <= 10 * 1e-3
+            continue
+        assert (p - q).abs().max() <= 1e-4 * q.abs().max(), name
+
+
+def test_step_rows_gathers_the_minibatch():
+    torch.manual_seed(0)
+    model = build_model("lm-sarl", "multi", 5, 2)
+    twin = build_model("lm-sarl", "multi", 5, 2)
+    twin.load_state_dict(model.state_dict())
+    storage = torch.randn(50, 1, 7, model.input_dim)
+    targets = torch.randn(50)
+    idx = np.array([3, 3, 49, 0, 17])
+    first, second = CompiledUpdate(model, 1e-3), CompiledUpdate(twin, 1e-3)
+    loss = first.step_rows(storage, targets, idx)
+    assert torch.tensor(loss) == second.step(storage[idx, 0], targets[idx])
+    for p, q in zip(model.parameters(), twin.parameters()):
+        assert torch.equal(p, q)
+    with pytest.raises(ValueError, match="minibatch indices"):
+        first.step_rows(storage, targets, np.array([50]))
+    with pytest.raises(ValueError, match=r"replay storage must be \(C, 1, N, D\)"):
+        first.step_rows(storage[:, 0], targets, idx)
+
+
+def test_bad_inputs_are_refused_with_the_reason():
+    model = build_model("lstm-rl", "multi", 5, 2)
+    flat, _ = flatten_parameters(model, parameter_order(model))
+    net = CompiledValueNet(model, flat)
+    with pytest.raises(ValueError, match=r"expects rows of shape \(B, N, 14\)"):
+        net.step(torch.zeros(4, 7, 13), torch.zeros(4))
+    with pytest.raises(ValueError, match="targets must be float32 of shape"):
+        net.step(torch.zeros(4, 7, 14), torch.zeros(5))
+    with pytest.raises(ValueError, match="float32 rows"):
+        net.value(torch.zeros(4, 7, 14, dtype=torch.float64))
+    with pytest.raises(ValueError, match="no compiled step for st2"):
+        CompiledValueNet(build_model("st2", "multi", 5, 2))
+    with pytest.raises(ValueError, match="no compiled step for gat-drl"):
+        make_update(build_model("gat-drl", "multi", 5, 2), 1e-3, "compiled")
+
+
+def test_auto_picks_the_compiled_step_for_lm_sarl_and_lstm_rl_only():
+    for method in METHODS:
+        assert isinstance(make_update(build_model(method, "multi", 5, 2), 1e-3, "auto"),
+                          CompiledUpdate)
+    for method in ("gat-drl", "st2"):
+        assert isinstance(make_update(build_model(method, "multi", 5, 2), 1e-3, "auto"),
+                          AutogradUpdate)
+    assert isinstance(make_update(build_model("lm-sarl", "multi", 5, 2), 1e-3, "autograd"),
+                      AutogradUpdate)
+
+
+def test_compiled_inference_is_opt_in_and_follows_the_weights():
+    """A model computes V through torch unless the trainer opted it in; then V without
+    gradients is the compiled forward with the current weights (packed per call), within
+    float32 rounding of torch's, and a weight change is seen at once."""
+    torch.manual_seed(0)
+    model = build_model("lm-sarl", "multi", 5, 2)
+    states = torch.randn(20, 7, 14)
+    with torch.no_grad():
+        torch_v = model(states)
+    assert not model.compiled_inference
+    assert use_compiled_inference(model)
+    assert not use_compiled_inference(build_model("lstm-rl", "multi", 5, 2))  # torch is faster
+    with torch.no_grad():
+        compiled_v = model(states)
+        assert torch.allclose(compiled_v, torch_v, rtol=1e-5, atol=1e-6)
+        model.mlp3[-1].bias += 1.0
+        assert torch.allclose(model(states), compiled_v + 1.0, rtol=1e-5, atol=1e-5)
+        assert torch.equal(model(states), packed_value(model, states))
+    model(states).sum().backward()  # with gradients: torch's forward, as before
+    assert model.mlp1[0].weight.grad is not None
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_a_training_run_with_the_compiled_step_is_the_same_twice(tmp_path, method):
+    """`auto` takes the compiled step (and, for LM-SARL, the compiled forward for acting and TD
+    targets); the same seed gives the same logs and best.pt; another seed does not."""
+    from herdrl.learn.train import TrainConfig, Trainer
+
+    from tests.test_train import TINY, log_rows
+
+    cfg = {**TINY, "method": method, "episodes": 8, "val_workers": 0}
+    runs = []
+    for name, seed in (("a", 0), ("b", 0), ("c", 1)):
+        trainer = Trainer(TrainConfig(**{**cfg, "seed": seed}), tmp_path / name, progress=False)
+        assert isinstance(trainer.learner, CompiledUpdate)
+        assert trainer.model.__dict__.get("compiled_inference", False) == (method == "lm-sarl")
+        trainer.run()
+        runs.append(tmp_path / name)
+    a, b, c = runs
+    assert log_rows(a) == log_rows(b) != log_rows(c)
+    assert log_rows(a, "val_log.csv") == log_rows(b, "val_log.csv")
+    pa = torch.load(a / "best.pt", weights_only=True)["state_dict"]
+    pb = torch.load(b / "best.pt", weights_only=True)["state_dict"]
+    assert all(torch.equal(pa[k], pb[k]) for k in pa)
