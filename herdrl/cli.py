@@ -138,8 +138,8 @@ def build_parser() -> argparse.ArgumentParser:
         "train", help="train a value network with the paper's DQN schedule",
         description="Train a value network. With --resume the run in --out continues from its "
                     "last.pt with the settings it was started with: --seed, --episodes, "
-                    "--num-envs, --profile, --humans-after-goal, --backward, --val-every, "
-                    "--val-cases and --log-every may be left out "
+                    "--num-envs, --profile, --humans-after-goal, --backward, --precision, "
+                    "--val-every, --val-cases and --log-every may be left out "
                     "and, if given, must equal the saved values (a run cannot be extended: "
                     "train a longer one in another --out); --threads, --val-workers and "
                     "--checkpoint-every apply to the resumed process (they change no result "
@@ -162,6 +162,10 @@ def build_parser() -> argparse.ArgumentParser:
                          "BLAS sgemm_) or 'kernel' (the same maths as torch ops, bitwise "
                          "equal); for LM-SARL / LSTM-RL 'compiled' (one compiled call, what "
                          "'auto' picks there); or torch autograd (the other methods)")
+    tr.add_argument("--precision", choices=("float32", "bfloat16"), default=None,
+                    help="matrix products of the learning step and of acting (default "
+                         "float32); bfloat16 (float32 accumulation and master weights, MKL's "
+                         "AMX kernel) exists for LM-SARL only. Evaluation is always float32")
     tr.add_argument("--profile", choices=PROFILES, default=None, help="default paper")
     tr.add_argument("--humans-after-goal", choices=HUMANS_AFTER_GOAL_CHOICES, default=None,
                     help=f"default {EnvConfig.humans_after_goal}")

@@ -199,3 +199,44 @@ def test_a_training_run_with_the_compiled_step_is_the_same_twice(tmp_path, metho
     pa = torch.load(a / "best.pt", weights_only=True)["state_dict"]
     pb = torch.load(b / "best.pt", weights_only=True)["state_dict"]
     assert all(torch.equal(pa[k], pb[k]) for k in pa)
+
+
+def test_bfloat16_products_stay_within_their_stated_bound():
+    """LM-SARL with bfloat16 matrix products (float32 accumulation, master weights, softmax):
+    the loss within 1e-2 of autograd's float32 one; each parameter's gradient within 0.25 of
+    autograd's in norm (relative) and at cosine >= 0.98 with it (measured here: 0.05-0.16 and
+    >= 0.989; sums over 700 rows with cancellation magnify the 2^-9 input rounding). The
+    score bias (zero gradient in exact arithmetic) is left out. Whether training tolerates
+    this is an experiment, not this test: docs/speed.md."""
+    model, reference, flat, spans = _pair("lm-sarl", "multi", 5, 2)
+    states, targets = _batch(model, 7, b=100)
+    loss = CompiledValueNet(model, flat, "bfloat16").step(states, targets)
+    ref_loss = torch.nn.functional.mse_loss(reference(states), targets)
+    ref_loss.backward()
+    assert abs(loss - ref_loss.item()) <= 1e-2 * ref_loss.item()
+    worst = 0.0
+    for name, p in reference.named_parameters():
+        if name in ZERO_GRADIENT:
+            continue
+        offset, size = spans[name]
+        ours, ref = flat.grad[offset:offset + size], p.grad.reshape(-1)
+        rel = ((ours - ref).norm() / ref.norm()).item()
+        assert rel <= 0.25, f"{name}: norm-relative error {rel:.3f}"
+        assert torch.nn.functional.cosine_similarity(ours, ref, dim=0) >= 0.98, name
+        worst = max(worst, rel)
+    assert worst > 1e-3  # the products really were rounded (not the float32 path)
+
+
+def test_precision_is_checked_where_it_is_set():
+    from herdrl.learn.train import TrainConfig
+
+    with pytest.raises(ValueError, match="exists for LM-SARL's compiled step only"):
+        TrainConfig(method="her-drl", precision="bfloat16")
+    with pytest.raises(ValueError, match="exists for LM-SARL's compiled step only"):
+        TrainConfig(method="lm-sarl", precision="bfloat16", backward="autograd")
+    with pytest.raises(ValueError, match="precision must be one of"):
+        TrainConfig(method="lm-sarl", precision="float16")
+    with pytest.raises(ValueError, match="lstm-rl's compiled step runs in float32"):
+        make_update(build_model("lstm-rl", "multi", 5, 2), 1e-3, "auto", "bfloat16")
+    update = make_update(build_model("lm-sarl", "multi", 5, 2), 1e-3, "auto", "bfloat16")
+    assert update.precision == "bfloat16"

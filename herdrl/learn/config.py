@@ -8,7 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from functools import cached_property
 
-from herdrl.learn.updates import BACKWARDS
+from herdrl.learn.updates import BACKWARDS, PRECISIONS
 from herdrl.sim.config import TRAIN_CASE_CAPACITY, EnvConfig, RewardConfig, Scenario
 from herdrl.sim.metrics import GAMMA
 
@@ -40,6 +40,9 @@ class TrainConfig:
     checkpoint_every: int = 100
     mask_terminal: bool = True
     backward: str = "auto"  # herdrl.learn.updates: "fused" (else "kernel") for HeR/HoR under "auto"
+    # the learning step's (and the trainer's acting) matrix products: "bfloat16" (float32
+    # accumulation and master weights) exists for LM-SARL's compiled step only
+    precision: str = "float32"
     val_workers: int = 1  # validate in a second process (0: in this one); same results
     threads: int = 1
     env: EnvConfig = field(default_factory=EnvConfig)
@@ -66,6 +69,13 @@ class TrainConfig:
         if self.backward not in BACKWARDS:
             raise ValueError(f"TrainConfig.backward must be one of {BACKWARDS}, "
                              f"got {self.backward!r}")
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"TrainConfig.precision must be one of {PRECISIONS}, "
+                             f"got {self.precision!r}")
+        if self.precision != "float32" and (self.method != "lm-sarl"
+                                            or self.backward not in ("auto", "compiled")):
+            raise ValueError(f"precision {self.precision!r} exists for LM-SARL's compiled step "
+                             f"only, not {self.method} with backward {self.backward!r}")
 
     @cached_property
     def parsed_scenario(self) -> Scenario:
@@ -113,5 +123,6 @@ def saved_config(saved: dict, **overrides) -> TrainConfig:
     env["reward"] = RewardConfig(**env["reward"])
     settings["env"] = EnvConfig(**env)
     settings.setdefault("backward", "autograd")
+    settings.setdefault("precision", "float32")  # saved before bfloat16 existed
     settings.update(overrides)
     return TrainConfig(**settings)

@@ -130,10 +130,10 @@ class Trainer:
         self.target = build_model(cfg.method, cfg.variant, sc.humans, sc.other_robots)
         self.target.load_state_dict(self.model.state_dict())
         self.target.requires_grad_(False)
-        self.learner = make_update(self.model, cfg.learning_rate, cfg.backward)
+        self.learner = make_update(self.model, cfg.learning_rate, cfg.backward, cfg.precision)
         if isinstance(self.learner, CompiledUpdate):  # acting and TD targets compiled too
             for net in (self.model, self.target):
-                use_compiled_inference(net)
+                use_compiled_inference(net, cfg.precision)
         self.optimizer = self.learner.optimizer
         self.policy = acting_policy(cfg, self.model)
         self.spec = self.policy.spec
@@ -352,12 +352,13 @@ def default_run_dir(method: str, scenario: str, seed: int) -> Path:
 
 # train options that define a run: on --resume they may be left out or equal the saved value
 _RUN_OPTIONS = {"seed": "--seed", "episodes": "--episodes", "num_envs": "--num-envs",
-                "profile": "--profile", "backward": "--backward",
+                "profile": "--profile", "backward": "--backward", "precision": "--precision",
                 "humans_after_goal": "--humans-after-goal", "val_every": "--val-every",
                 "val_cases": "--val-cases", "log_every": "--log-every"}
 _PROCESS_OPTIONS = {"threads": "--threads", "val_workers": "--val-workers",
                     "checkpoint_every": "--checkpoint-every"}
 _DEFAULTS = {"seed": 0, "num_envs": 16, "profile": "paper", "backward": "auto",
+             "precision": "float32",
              "humans_after_goal": EnvConfig.humans_after_goal, "threads": 1, "val_workers": 1,
              "checkpoint_every": 100, "val_every": 500, "val_cases": 100, "log_every": 100}
 
@@ -372,6 +373,7 @@ def _check_resume_options(args, out: Path, saved: dict) -> None:
     saved = dict(saved)
     saved["humans_after_goal"] = saved["env"]["humans_after_goal"]
     saved.setdefault("backward", "autograd")
+    saved.setdefault("precision", "float32")
     if saved["method"] != args.policy or saved["scenario"] != str(args.scenario):
         raise ValueError(f"{out}/last.pt is a {saved['method']} {saved['scenario']} run, not "
                          f"{args.policy} {args.scenario}")
@@ -427,7 +429,8 @@ def train_cli(args) -> int:
         cfg = TrainConfig(method=args.policy, scenario=sc, seed=opts["seed"],
                           episodes=episodes, num_envs=opts["num_envs"], profile=opts["profile"],
                           checkpoint_every=opts["checkpoint_every"], threads=opts["threads"],
-                          backward=opts["backward"], val_workers=opts["val_workers"],
+                          backward=opts["backward"], precision=opts["precision"],
+                          val_workers=opts["val_workers"],
                           val_every=opts["val_every"], val_cases=opts["val_cases"],
                           log_every=opts["log_every"], env=env)
         trainer = Trainer(cfg, out, progress=not args.no_progress)

@@ -30,6 +30,7 @@ from herdrl.models.relational_fused import (
 from herdrl.models.relational_kernel import RelationalKernel
 
 BACKWARDS = ("auto", "autograd", "kernel", "fused", "compiled")
+PRECISIONS = ("float32", "bfloat16")
 
 
 def squeeze_frames(x: torch.Tensor) -> torch.Tensor:
@@ -124,14 +125,15 @@ class CompiledUpdate(_RowsStep):
     own order), the compiled step writes the gradients into its .grad, and Adam is one fused
     call over it."""
 
-    def __init__(self, model: nn.Module, lr: float):
+    def __init__(self, model: nn.Module, lr: float, precision: str = "float32"):
         if not compiled_available(model):
             raise ValueError(f"no compiled step for {getattr(model, 'name', type(model).__name__)}"
                              f" here (it exists for LM-SARL and LSTM-RL where torch exports "
                              f"BLAS sgemm_); use backward='autograd'")
         self.model = model
         self.flat, _ = flatten_parameters(model, model_order(model))
-        self.net = CompiledValueNet(model, self.flat)
+        self.net = CompiledValueNet(model, self.flat, precision)
+        self.precision = precision
         self.optimizer = torch.optim.Adam([self.flat], lr=lr, fused=True)
 
     def step(self, states: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
@@ -145,14 +147,21 @@ class CompiledUpdate(_RowsStep):
         return loss
 
 
-def make_update(model: nn.Module, lr: float, backward: str = "auto"):
+def make_update(model: nn.Module, lr: float, backward: str = "auto",
+                precision: str = "float32"):
     """'fused' or 'kernel' (HeR/HoR only), 'compiled' (LM-SARL, LSTM-RL), 'autograd', or
     'auto' = the fastest that exists for the model: compiled for LM-SARL / LSTM-RL where
-    sgemm_ is exported; for HeR/HoR fused where `fused_available()` (the compiled step trains bit for bit like
+    sgemm_ is exported (`precision` 'bfloat16': LM-SARL's compiled step with bfloat16
+    products, a ValueError elsewhere); for HeR/HoR fused where `fused_available()` (the compiled step trains bit for bit like
     the kernel in this process: relational_fused's fence, checked once; if not, one logged line
     says why), else kernel, else autograd. 'fused' where the fence failed is a ValueError."""
     if backward not in BACKWARDS:
         raise ValueError(f"unknown backward {backward!r}; expected one of {BACKWARDS}")
+    if precision != "float32":  # bfloat16 products: LM-SARL's compiled step only
+        if backward not in ("auto", "compiled"):
+            raise ValueError(f"precision {precision!r} needs the compiled step, "
+                             f"not backward={backward!r}")
+        return CompiledUpdate(model, lr, precision)
     relational = isinstance(model, RelationalValueNet)
     if backward == "fused" or (backward == "auto" and relational and fused_available()):
         return FusedUpdate(model, lr)

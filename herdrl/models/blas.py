@@ -40,10 +40,14 @@ def _load_sgemm() -> str:
 
 SGEMM_MISSING = _load_sgemm()  # why the compiled code cannot call sgemm_, '' when it can
 HAVE_SGEMM = not SGEMM_MISSING
+# MKL's bfloat16 GEMM with float32 accumulation and output (AMX / AVX512-BF16 where the CPU
+# has them): same by-pointer interface as sgemm_, with a and b as bfloat16 (uint16) arrays
+HAVE_BF16_GEMM = HAVE_SGEMM and bool(llvm.address_of_symbol("gemm_bf16bf16f32_"))
 # Fortran BLAS: every argument by pointer (transa, transb, m, n, k, alpha, a, lda, b, ldb,
 # beta, c, ldc); LP64 (32-bit) integers, as torch's MKL uses
 _sgemm = types.ExternalFunction("sgemm_", types.void(*([types.voidptr] * 13)))
 _NO, _TRANS = 78, 84  # 'N', 'T'
+_bgemm = types.ExternalFunction("gemm_bf16bf16f32_", types.void(*([types.voidptr] * 13)))
 
 
 
@@ -91,6 +95,45 @@ def gemm_ld(ta, tb, m, n, k, a, lda, b, ldb, c, ldc, beta, s):
     floats[0], floats[1] = 1.0, beta
     _sgemm(flags[0:].ctypes, flags[1:].ctypes, ints[0:].ctypes, ints[1:].ctypes,
            ints[2:].ctypes, floats[0:].ctypes, b.ctypes, ints[3:].ctypes, a.ctypes,
+           ints[4:].ctypes, floats[1:].ctypes, c.ctypes, ints[5:].ctypes)
+
+
+@njit(cache=True)
+def to_bf16(x, rows, cols, ld, out):
+    """out (rows * cols uint16, contiguous) = the (rows, cols) block of x with row stride ld,
+    rounded to bfloat16 (nearest, ties to even; torch's Tensor.bfloat16())."""
+    u = x.view(np.uint32)
+    one, half = np.uint32(1), np.uint32(0x7FFF)
+    for r in range(rows):
+        src, dst = u[r * ld:r * ld + cols], out[r * cols:(r + 1) * cols]
+        for c in range(cols):
+            v = src[c]
+            dst[c] = np.uint16((v + half + ((v >> np.uint32(16)) & one)) >> np.uint32(16))
+
+
+@njit(cache=True)
+def mm(ta, tb, m, n, k, a, lda, b, ldb, c, ldc, beta, low, s):
+    """gemm_ld, or with low=True the same product with a and b rounded to bfloat16 first
+    (MKL's gemm_bf16bf16f32: float32 accumulation and output; c stays float32)."""
+    if not low:
+        gemm_ld(ta, tb, m, n, k, a, lda, b, ldb, c, ldc, beta, s)
+        return
+    if m == 0 or n == 0:
+        return
+    ar, ac = (k, m) if ta else (m, k)  # a and b as stored
+    br, bc = (n, k) if tb else (k, n)
+    a16 = np.empty(ar * ac, np.uint16)
+    b16 = np.empty(br * bc, np.uint16)
+    to_bf16(a, ar, ac, lda, a16)
+    to_bf16(b, br, bc, ldb, b16)
+    ints, floats, flags = s.ints, s.floats, s.flags
+    ints[0], ints[1], ints[2] = n, m, k  # column-major c^T = op(b)^T op(a)^T, as in _gemm
+    ints[3], ints[4], ints[5] = bc, ac, ldc
+    flags[0] = _TRANS if tb else _NO
+    flags[1] = _TRANS if ta else _NO
+    floats[0], floats[1] = 1.0, beta
+    _bgemm(flags[0:].ctypes, flags[1:].ctypes, ints[0:].ctypes, ints[1:].ctypes,
+           ints[2:].ctypes, floats[0:].ctypes, b16.ctypes, ints[3:].ctypes, a16.ctypes,
            ints[4:].ctypes, floats[1:].ctypes, c.ctypes, ints[5:].ctypes)
 
 

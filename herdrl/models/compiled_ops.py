@@ -16,7 +16,7 @@ import numpy as np
 from numba import njit
 from torch import nn
 
-from herdrl.models.blas import _gemm
+from herdrl.models.blas import mm
 
 # One Linear: weight offset, bias offset, out features, in features
 W, B, OUT, IN = 0, 1, 2, 3
@@ -88,41 +88,45 @@ def add_bias(y, bias, rows, cols):
         copy_into(y[r * cols:(r + 1) * cols], bias)
 
 
+# `low`: matrix products in bfloat16 (float32 accumulation, blas.mm); everything else float32
 @njit(cache=True)
-def linear(P, layer, x, rows, s):
+def linear(P, layer, x, rows, low, s):
     """x (rows, in) @ W^T + b -> (rows, out), a new buffer."""
     out, inp = layer[OUT], layer[IN]
     y = np.empty(rows * out, np.float32)
     add_bias(y, P[layer[B]:layer[B] + out], rows, out)
-    _gemm(False, True, rows, out, inp, x, P[layer[W]:layer[W] + out * inp], y, 1.0, s)
+    mm(False, True, rows, out, inp, x, inp, P[layer[W]:layer[W] + out * inp], inp, y, out,
+       1.0, low, s)
     return y
 
 
 @njit(cache=True)
-def linear_grads(G, layer, x, dy, rows, beta, s):
+def linear_grads(G, layer, x, dy, rows, beta, low, s):
     """G[weight] = beta G[weight] + dy^T x, G[bias] = beta G[bias] + column sums of dy."""
     out, inp = layer[OUT], layer[IN]
-    _gemm(True, False, out, inp, rows, dy, x, G[layer[W]:layer[W] + out * inp], beta, s)
+    mm(True, False, out, inp, rows, dy, out, x, inp, G[layer[W]:layer[W] + out * inp], inp,
+       beta, low, s)
     col_sums(dy, rows, out, G[layer[B]:layer[B] + out], beta)
 
 
 @njit(cache=True)
-def linear_input_grad(P, layer, dy, rows, s):
+def linear_input_grad(P, layer, dy, rows, low, s):
     """dy (rows, out) @ W -> (rows, in), a new buffer."""
     out, inp = layer[OUT], layer[IN]
     dx = np.empty(rows * inp, np.float32)
-    _gemm(False, False, rows, inp, out, dy, P[layer[W]:layer[W] + out * inp], dx, 0.0, s)
+    mm(False, False, rows, inp, out, dy, out, P[layer[W]:layer[W] + out * inp], inp, dx, inp,
+       0.0, low, s)
     return dx
 
 
 @njit(cache=True)
-def mlp_forward(P, tab, first, last, x, rows, relu_last, s):
+def mlp_forward(P, tab, first, last, x, rows, relu_last, low, s):
     """Layers first..last-1 of an MLP table, ReLU after each but the MLP's last (and after
     that one too if relu_last). Returns [x, out_first, ..., out_last-1]."""
     acts = [x]
     nl = last
     for j in range(first, last):
-        y = linear(P, tab[j], acts[-1], rows, s)
+        y = linear(P, tab[j], acts[-1], rows, low, s)
         if j < nl - 1 or relu_last:
             relu_(y)
         acts.append(y)
@@ -130,16 +134,16 @@ def mlp_forward(P, tab, first, last, x, rows, relu_last, s):
 
 
 @njit(cache=True)
-def mlp_backward(P, G, tab, first, last, acts, dy, rows, relu_last, need_input_grad, s):
+def mlp_backward(P, G, tab, first, last, acts, dy, rows, relu_last, need_input_grad, low, s):
     """The gradients of an mlp_forward(P, tab, first, last, ...) whose list is `acts`, for dy =
     d loss / d acts[-1] (overwritten). Returns d loss / d acts[0] (dy itself when not needed)."""
     for j in range(last - 1, first - 1, -1):
         if j < last - 1 or relu_last:
             relu_grad_(dy, acts[j - first + 1])
-        linear_grads(G, tab[j], acts[j - first], dy, rows, 0.0, s)
+        linear_grads(G, tab[j], acts[j - first], dy, rows, 0.0, low, s)
         if j == first and not need_input_grad:
             return dy
-        dy = linear_input_grad(P, tab[j], dy, rows, s)
+        dy = linear_input_grad(P, tab[j], dy, rows, low, s)
     return dy
 
 

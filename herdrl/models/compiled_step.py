@@ -14,7 +14,7 @@ import torch
 from torch import nn
 
 from herdrl.models import lm_sarl_compiled, lstm_rl_compiled
-from herdrl.models.blas import HAVE_SGEMM, SGEMM_MISSING
+from herdrl.models.blas import HAVE_BF16_GEMM, HAVE_SGEMM, SGEMM_MISSING
 from herdrl.models.common import check_rows
 
 KERNELS = {"lm-sarl": lm_sarl_compiled, "lstm-rl": lstm_rl_compiled}
@@ -48,14 +48,22 @@ def _gather(S: np.ndarray, T: np.ndarray, idx: np.ndarray) -> tuple[np.ndarray, 
 class CompiledValueNet:
     """The compiled step / forward of one LM-SARL or LSTM-RL model (see the module docstring)."""
 
-    def __init__(self, model: nn.Module, flat: torch.Tensor | None = None):
+    def __init__(self, model: nn.Module, flat: torch.Tensor | None = None,
+                 precision: str = "float32"):
         name = getattr(model, "name", type(model).__name__)
         if name not in KERNELS:
             raise ValueError(f"no compiled step for {name}; it exists for {sorted(KERNELS)}")
         if not HAVE_SGEMM:
             raise ValueError(f"the compiled step cannot run: {SGEMM_MISSING}")
-        self.model, self.kernel = model, KERNELS[name]
-        self.layout = self.kernel.layout(model, parameter_spans(model))
+        kernel = KERNELS[name]
+        if precision not in kernel.PRECISIONS:
+            raise ValueError(f"{name}'s compiled step runs in {' or '.join(kernel.PRECISIONS)}, "
+                             f"not {precision!r}")
+        if precision == "bfloat16" and not HAVE_BF16_GEMM:
+            raise ValueError("bfloat16 products need MKL's gemm_bf16bf16f32_, which this torch "
+                             "build does not export")
+        self.model, self.kernel, self.precision = model, kernel, precision
+        self.layout = kernel.layout(model, parameter_spans(model), precision)
         self.P = flat.detach().numpy() if flat is not None else None
         self.G = flat.grad.numpy() if flat is not None and flat.grad is not None else None
 
@@ -99,21 +107,26 @@ class CompiledValueNet:
         return torch.from_numpy(self.kernel.value(x, P, *self.layout))
 
 
-def use_compiled_inference(model: nn.Module) -> bool:
+def use_compiled_inference(model: nn.Module, precision: str = "float32") -> bool:
     """Let `model` compute V without gradients through the compiled forward where that is
-    faster (FASTER_INFERENCE); returns whether it does. For the trainer's own networks only:
-    evaluation and validation build their models afresh, with torch's forward."""
+    faster (FASTER_INFERENCE), with its products in `precision`; returns whether it does. For
+    the trainer's own networks only: evaluation and validation build their models afresh,
+    with torch's float32 forward."""
     if not (compiled_available(model) and model.name in FASTER_INFERENCE):
         return False
+    model.__dict__.pop("_compiled_net", None)
+    model.__dict__["_compiled_precision"] = precision
     model.compiled_inference = True
     return True
 
 
 def packed_value(model: nn.Module, states: torch.Tensor) -> torch.Tensor:
-    """V(states) through the compiled forward, with the model's current weights packed into
-    the flat layout on this call (so no copy can go stale)."""
+    """V(states) through the compiled forward (in the precision use_compiled_inference set),
+    with the model's current weights packed into the flat layout on this call (so no copy
+    can go stale)."""
     net = model.__dict__.get("_compiled_net")
     if net is None:
-        net = model.__dict__["_compiled_net"] = CompiledValueNet(model)
+        net = model.__dict__["_compiled_net"] = CompiledValueNet(
+            model, precision=model.__dict__.get("_compiled_precision", "float32"))
     flat = torch.cat([p.detach().reshape(-1) for p in model.parameters()])
     return net.value(states, flat.numpy())

@@ -29,7 +29,10 @@ from herdrl.models.compiled_ops import (
 )
 
 
-def layout(model, spans: dict) -> tuple:
+PRECISIONS = ("float32",)  # overhead-bound: bfloat16 products would gain nothing
+
+
+def layout(model, spans: dict, precision: str = "float32") -> tuple:
     """(tab, nl, lstm (4,) int64 offsets of W_ih, W_hh, b_ih, b_hh, hidden, input width)."""
     if model.mlp1 is not None:
         tab, nl = mlp_table(model, spans, ["mlp1", "mlp"])
@@ -49,7 +52,7 @@ def _forward(X, P, tab, nl, lo, hidden, width, s):
     b, n = X.shape[0], X.shape[1]
     rows, g4 = b * n, 4 * hidden
     bh, bg = b * hidden, b * g4
-    enc = mlp_forward(P, tab[0], 0, nl[0], X.ravel(), rows, False, s)
+    enc = mlp_forward(P, tab[0], 0, nl[0], X.ravel(), rows, False, False, s)
     u = enc[-1]  # sample-major (B, N, width): step t of sample i is row i n + t
     w_ih, w_hh = P[lo[0]:lo[0] + g4 * width], P[lo[1]:lo[1] + g4 * hidden]
     gates = np.empty(n * bg, np.float32)  # pre-activations, then activations (i, f, g, o)
@@ -93,7 +96,7 @@ def _forward(X, P, tab, nl, lo, hidden, width, s):
     for i in range(b):
         copy_into(zin[i * zw:i * zw + SELF_DIM], X[i, 0, :SELF_DIM])
         copy_into(zin[i * zw + SELF_DIM:(i + 1) * zw], last[i * hidden:(i + 1) * hidden])
-    head = mlp_forward(P, tab[1], 0, nl[1], zin, b, False, s)
+    head = mlp_forward(P, tab[1], 0, nl[1], zin, b, False, False, s)
     return enc, gates, cell, tanh_c, h, head
 
 
@@ -119,7 +122,7 @@ def step(X, y, P, G, tab, nl, lo, hidden, width):
         diff = v[i] - y[i]
         loss += diff * diff
         dv[i] = np.float32(2.0 / b) * diff
-    dz = mlp_backward(P, G, tab[1], 0, nl[1], head, dv, b, False, True, s)
+    dz = mlp_backward(P, G, tab[1], 0, nl[1], head, dv, b, False, True, False, s)
     zw = SELF_DIM + hidden
     dh = np.empty(bh, np.float32)
     for i in range(b):
@@ -160,5 +163,5 @@ def step(X, y, P, G, tab, nl, lo, hidden, width):
     col_sums(dgates, rows, g4, G[lo[2]:lo[2] + g4], 0.0)
     copy_into(G[lo[3]:lo[3] + g4], G[lo[2]:lo[2] + g4])
     if nl[0] > 0:
-        mlp_backward(P, G, tab[0], 0, nl[0], enc, du, rows, False, False, s)
+        mlp_backward(P, G, tab[0], 0, nl[0], enc, du, rows, False, False, False, s)
     return loss / b
