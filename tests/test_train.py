@@ -154,6 +154,25 @@ def test_a_frame_stacking_model_trains_and_resumes(tmp_path):
                                                  again.model.state_dict().values()))
 
 
+@pytest.mark.parametrize("profile,authors_attention", [("paper", False), ("authors", True)])
+def test_st2_attention_follows_the_profile(tmp_path, profile, authors_attention):
+    """docs/methods.md: ST2 trained under the paper profile has real multi-head attention, under
+    the authors' one their uniform attention; the trainer's networks, validation's and best.pt's
+    recorded options agree."""
+    cfg = tiny(method="st2", profile=profile, episodes=2, num_envs=2, val_every=2, val_cases=1,
+               val_workers=0)
+    assert cfg.model_options == {"authors_attention": authors_attention}
+    trainer = Trainer(cfg, tmp_path, progress=False)
+    assert trainer.model.authors_attention is authors_attention
+    assert trainer.target.authors_attention is authors_attention
+    trainer.run()
+    from herdrl.policies.loader import load_policy
+
+    loaded = load_policy(tmp_path / "best.pt")
+    assert loaded.policy.model.authors_attention is authors_attention
+    assert tiny(method="her-drl").model_options == {}
+
+
 def test_a_run_follows_the_schedule(tmp_path):
     cfg = tiny()
     trainer = Trainer(cfg, tmp_path, progress=False)

@@ -77,6 +77,13 @@ class TrainConfig:
             raise ValueError(f"precision {self.precision!r} exists for LM-SARL's compiled step "
                              f"only, not {self.method} with backward {self.backward!r}")
 
+    @property
+    def model_options(self) -> dict:
+        """build_model options of this run's network. ST2's attention follows the profile
+        (docs/methods.md, reference §9.7): the authors' uniform attention under 'authors', real
+        multi-head attention under 'paper'."""
+        return {"authors_attention": self.profile == "authors"} if self.method == "st2" else {}
+
     @cached_property
     def parsed_scenario(self) -> Scenario:
         """The scenario as a Scenario (parsed once, in __post_init__)."""

@@ -126,8 +126,10 @@ class Trainer:
         torch.manual_seed(cfg.seed)
         self.rng = np.random.default_rng(cfg.seed)  # exploration and minibatch draws
         sc = cfg.parsed_scenario
-        self.model = build_model(cfg.method, cfg.variant, sc.humans, sc.other_robots)
-        self.target = build_model(cfg.method, cfg.variant, sc.humans, sc.other_robots)
+        self.model = build_model(cfg.method, cfg.variant, sc.humans, sc.other_robots,
+                                 **cfg.model_options)
+        self.target = build_model(cfg.method, cfg.variant, sc.humans, sc.other_robots,
+                                 **cfg.model_options)
         self.target.load_state_dict(self.model.state_dict())
         self.target.requires_grad_(False)
         self.learner = make_update(self.model, cfg.learning_rate, cfg.backward, cfg.precision)
@@ -156,7 +158,8 @@ class Trainer:
         self.log_rows: list[dict] = []
         self.val_rows: list[dict] = []
         self.validations = Validations(cfg, cfg.val_workers)
-        self._scratch = build_model(cfg.method, cfg.variant, sc.humans, sc.other_robots)
+        self._scratch = build_model(cfg.method, cfg.variant, sc.humans, sc.other_robots,
+                                 **cfg.model_options)
         self._bar = None
         self.saved_episode: int | None = None  # episode count in the last last.pt written
 

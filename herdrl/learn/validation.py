@@ -57,7 +57,7 @@ def validation_summary(cfg: TrainConfig, state_dict: dict) -> dict:
     the summary of herdrl.sim.metrics. Runs in the validation process (or in the trainer's, with
     its thread settings)."""
     sc = cfg.parsed_scenario
-    model = build_model(cfg.method, cfg.variant, sc.humans, sc.other_robots)
+    model = build_model(cfg.method, cfg.variant, sc.humans, sc.other_robots, **cfg.model_options)
     model.load_state_dict(state_dict)
     model.eval()
     records = run_episodes(acting_policy(cfg, model), sc, range(cfg.val_cases),
