@@ -49,7 +49,8 @@ bench: setup
 # schedule. ST2 costs ~7 s per episode here, so it gets 50 episodes and validates on 10 cases,
 # scaled to 100 (~6 min).
 bench-train: setup
-	$(PY) benchmarks/train_speed.py --episodes 500 --methods her-drl lm-sarl
+	$(PY) benchmarks/step_speed.py
+	$(PY) benchmarks/train_speed.py --episodes 500 --methods her-drl lm-sarl lstm-rl
 	$(PY) benchmarks/train_speed.py --episodes 50 --methods st2 --val-cases 10
 
 # Tables I, II, the ablation and the paper's claims: papermill runs

@@ -160,8 +160,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="learning step (herdrl/learn/updates.py): for HeR/HoR-DRL 'fused' (one "
                          "compiled call; what 'auto', the default, picks where torch exports "
                          "BLAS sgemm_) or 'kernel' (the same maths as torch ops, bitwise "
-                         "equal); for LM-SARL / LSTM-RL 'compiled' (one compiled call, what "
-                         "'auto' picks there); or torch autograd (the other methods)")
+                         "equal); for LM-SARL / LSTM-RL / GAT-DRL 'compiled' (one compiled call, what "
+                         "'auto' picks there); or torch autograd (ST2)")
     tr.add_argument("--precision", choices=("float32", "bfloat16"), default=None,
                     help="matrix products of the learning step and of acting (default "
                          "float32); bfloat16 (float32 accumulation and master weights, MKL's "

@@ -1,4 +1,4 @@
-"""The compiled learning steps of LM-SARL and LSTM-RL (herdrl/models/compiled_step.py) against
+"""The compiled learning steps of LM-SARL, LSTM-RL and GAT-DRL (herdrl/models/compiled_step.py) against
 torch autograd on the same batch, and the trainer's use of them.
 
 Tolerance: loss and value within 1e-5 relative; every gradient within 1e-4 of autograd's,
@@ -7,6 +7,8 @@ gradient is zero in exact arithmetic (LM-SARL's last attention bias: softmax ign
 and so pure rounding in both, within 1e-4 of the model's largest gradient entry.
 """
 from __future__ import annotations
+
+import copy
 
 import numpy as np
 import pytest
@@ -25,8 +27,13 @@ from herdrl.models.flat_parameters import flatten_parameters
 
 pytestmark = pytest.mark.skipif(not HAVE_SGEMM, reason="this torch build exports no sgemm_")
 
-METHODS = ("lm-sarl", "lstm-rl")
-ZERO_GRADIENT = {"attention.4.bias"}  # LM-SARL's score bias: the softmax ignores a shift
+METHODS = ("lm-sarl", "lstm-rl", "gat-drl")
+# zero gradient in exact arithmetic (a softmax ignores a shift of its scores): LM-SARL's score
+# bias and GAT-DRL's attention logit biases
+ZERO_GRADIENT = {"attention.4.bias", "gat0.w_a.2.bias", "gat1.w_a.2.bias"}
+# GAT-DRL's second attention layer: gradients whose float32 rounding error (autograd's too) is
+# ~1e-4 of their size (see the first test)
+ILL_CONDITIONED = {"gat1.w_a.0.weight", "gat1.w_a.0.bias", "gat1.w_a.2.weight"}
 # (variant, humans, other robots): the paper's two settings, a 20-human scene, 0 and 1 other
 # robots in the multi-robot variant, and a single agent
 SCENES = [("single", 5, 0), ("multi", 5, 2), ("multi", 20, 1), ("multi", 5, 0),
@@ -36,6 +43,9 @@ SCENES = [("single", 5, 0), ("multi", 5, 2), ("multi", 20, 1), ("multi", 5, 0),
 def _pair(method, variant, humans, others, seed=0):
     torch.manual_seed(seed)
     model = build_model(method, variant, humans, others)
+    if method == "gat-drl":  # its ReLU-terminated head can start dead (V = 0, no gradient)
+        with torch.no_grad():
+            model.value_net[-2].bias += 0.5
     reference = build_model(method, variant, humans, others)
     reference.load_state_dict(model.state_dict())
     flat, spans = flatten_parameters(model, parameter_order(model))
@@ -50,23 +60,32 @@ def _batch(model, n, b=37, seed=1):
 @pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("scene", SCENES, ids=lambda s: f"{s[0]}-{s[1]}H{s[2]}O")
 def test_loss_value_and_every_gradient_equal_autograds(method, scene):
+    """Against autograd on the same batch, in float64 (the exact answer, up to 1e-16) and in
+    float32: each gradient within 1e-4 of the float64 one, or, where the gradient is
+    ill-conditioned (GAT-DRL's second attention layer, whose softmax gradient is a small
+    difference of larger terms), no further from it than twice float32 autograd's own error."""
     variant, humans, others = scene
     model, reference, flat, spans = _pair(method, variant, humans, others)
+    exact = copy.deepcopy(reference).double()
     states, targets = _batch(model, humans + others)
     loss = CompiledValueNet(model, flat).step(states, targets)
     ref_loss = torch.nn.functional.mse_loss(reference(states), targets)
     ref_loss.backward()
+    torch.nn.functional.mse_loss(exact(states.double()), targets.double()).backward()
     assert abs(loss - ref_loss.item()) <= 1e-5 * ref_loss.item()
-    grads = {n: p.grad for n, p in reference.named_parameters()}
+    grads = {n: p.grad for n, p in exact.named_parameters()}
+    single = {n: p.grad.double() for n, p in reference.named_parameters()}
     overall = max(g.abs().max().item() for g in grads.values())
     for name, ref in grads.items():
         offset, size = spans[name]
-        ours = flat.grad[offset:offset + size].view_as(ref)
+        ours = flat.grad[offset:offset + size].view_as(ref).double()
         scale = ref.abs().max().item()
         if scale < 1e-6 * overall:  # zero in exact arithmetic: both are rounding
             scale = overall
         err = (ours - ref).abs().max().item() / scale
-        assert err <= 1e-4, f"{name}: relative error {err:.2e}"
+        torch_err = (single[name] - ref).abs().max().item() / scale
+        assert err <= max(1e-4, 2 * torch_err), f"{name}: relative error {err:.2e} " \
+                                                 f"(float32 autograd's: {torch_err:.2e})"
     with torch.no_grad():
         want = reference(states)
     got = CompiledValueNet(model, flat).value(states)
@@ -92,7 +111,7 @@ def test_a_wrong_gradient_would_be_caught(method):
 @pytest.mark.parametrize("method", METHODS)
 def test_adam_steps_follow_autograd(method):
     """Ten Adam steps through CompiledUpdate and through AutogradUpdate from the same weights
-    end at the same weights (within float32 rounding, 1e-4 of the largest weight)."""
+    end at the same weights (within float32 rounding, see the bound below)."""
     torch.manual_seed(3)
     a = build_model(method, "multi", 5, 2)
     b = build_model(method, "multi", 5, 2)
@@ -106,7 +125,12 @@ def test_adam_steps_follow_autograd(method):
         if name in ZERO_GRADIENT:  # Adam turns rounding noise into +-lr steps both ways
             assert (p - q).abs().max() <= 10 * 1e-3
             continue
-        assert (p - q).abs().max() <= 1e-4 * q.abs().max(), name
+        if name in ILL_CONDITIONED:  # float32 autograd itself is ~1e-4 off here: 10 % of travel
+            assert (p - q).abs().max() <= 0.1 * 10 * 1e-3, name
+            continue
+        # within 1e-4 of the weights' size, or 1 % of the distance ten Adam steps of lr 1e-3
+        # can move a weight (Adam normalises a near-zero, rounding-sized gradient to ~lr)
+        assert (p - q).abs().max() <= max(1e-4 * q.abs().max(), 0.01 * 10 * 1e-3), name
 
 
 def test_step_rows_gathers_the_minibatch():
@@ -140,15 +164,15 @@ def test_bad_inputs_are_refused_with_the_reason():
         net.value(torch.zeros(4, 7, 14, dtype=torch.float64))
     with pytest.raises(ValueError, match="no compiled step for st2"):
         CompiledValueNet(build_model("st2", "multi", 5, 2))
-    with pytest.raises(ValueError, match="no compiled step for gat-drl"):
-        make_update(build_model("gat-drl", "multi", 5, 2), 1e-3, "compiled")
+    with pytest.raises(ValueError, match="no compiled step for st2"):
+        make_update(build_model("st2", "multi", 5, 2), 1e-3, "compiled")
 
 
-def test_auto_picks_the_compiled_step_for_lm_sarl_and_lstm_rl_only():
+def test_auto_picks_the_compiled_step_for_the_baselines_but_st2():
     for method in METHODS:
         assert isinstance(make_update(build_model(method, "multi", 5, 2), 1e-3, "auto"),
                           CompiledUpdate)
-    for method in ("gat-drl", "st2"):
+    for method in ("st2",):
         assert isinstance(make_update(build_model(method, "multi", 5, 2), 1e-3, "auto"),
                           AutogradUpdate)
     assert isinstance(make_update(build_model("lm-sarl", "multi", 5, 2), 1e-3, "autograd"),
@@ -179,10 +203,10 @@ def test_compiled_inference_is_opt_in_and_follows_the_weights():
 
 @pytest.mark.parametrize("method", METHODS)
 def test_a_training_run_with_the_compiled_step_is_the_same_twice(tmp_path, method):
-    """`auto` takes the compiled step (and, for LM-SARL, the compiled forward for acting and TD
-    targets); the same seed gives the same logs and best.pt; another seed does not."""
+    """`auto` takes the compiled step (and, for LM-SARL and GAT-DRL, the compiled forward for
+    acting and TD targets); the same seed gives the same logs and best.pt; another seed does
+    not."""
     from herdrl.learn.train import TrainConfig, Trainer
-
     from tests.test_train import TINY, log_rows
 
     cfg = {**TINY, "method": method, "episodes": 8, "val_workers": 0}
@@ -190,7 +214,7 @@ def test_a_training_run_with_the_compiled_step_is_the_same_twice(tmp_path, metho
     for name, seed in (("a", 0), ("b", 0), ("c", 1)):
         trainer = Trainer(TrainConfig(**{**cfg, "seed": seed}), tmp_path / name, progress=False)
         assert isinstance(trainer.learner, CompiledUpdate)
-        assert trainer.model.__dict__.get("compiled_inference", False) == (method == "lm-sarl")
+        assert getattr(trainer.model, "compiled_inference", False) == (method != "lstm-rl")
         trainer.run()
         runs.append(tmp_path / name)
     a, b, c = runs

@@ -129,7 +129,7 @@ def test_make_update_picks_and_refuses():
     assert type(make_update(build_model("hor-drl", "multi", 5, 2), 1e-3)) is fastest
     assert type(make_update(build_model("her-drl", "multi", 5, 2), 1e-3, "kernel")) is KernelUpdate
     assert isinstance(make_update(sarl, 1e-3, "autograd"), AutogradUpdate)
-    assert isinstance(make_update(build_model("gat-drl", "multi", 5, 2), 1e-3), AutogradUpdate)
+    assert isinstance(make_update(build_model("st2", "multi", 5, 2), 1e-3), AutogradUpdate)
     assert isinstance(make_update(build_model("her-drl", "multi", 5, 2), 1e-3, "autograd"),
                       AutogradUpdate)
     with pytest.raises(ValueError, match="HeR-DRL / HoR-DRL only"):

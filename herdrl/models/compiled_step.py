@@ -1,11 +1,13 @@
-"""The compiled learning step and forward of the baselines (LM-SARL, LSTM-RL), behind one class.
+"""The compiled learning step and forward of the baselines (LM-SARL, LSTM-RL, GAT-DRL), behind
+one class.
 
 `CompiledValueNet(model, flat)` binds one model whose parameters are views into the flat
 buffer `flat` (flatten_parameters, in the model's own parameter order); `step` /
 `step_rows` write the gradients of MSE(V(s), y) into flat.grad and return the loss, `value`
 is V without gradients. Each method's maths lives in its own module (lm_sarl_compiled.py,
-lstm_rl_compiled.py); this one checks inputs and dispatches. The paths are checked against
-autograd within a tolerance (tests/test_compiled_baselines.py), not bit for bit.
+lstm_rl_compiled.py, gat_drl_compiled.py); this one checks inputs and dispatches. The paths
+are checked against autograd within a tolerance (tests/test_compiled_baselines.py), not bit
+for bit.
 """
 from __future__ import annotations
 
@@ -13,14 +15,15 @@ import numpy as np
 import torch
 from torch import nn
 
-from herdrl.models import lm_sarl_compiled, lstm_rl_compiled
+from herdrl.models import gat_drl_compiled, lm_sarl_compiled, lstm_rl_compiled
 from herdrl.models.blas import HAVE_BF16_GEMM, HAVE_SGEMM, SGEMM_MISSING
 from herdrl.models.common import check_rows
 
-KERNELS = {"lm-sarl": lm_sarl_compiled, "lstm-rl": lstm_rl_compiled}
-# where the compiled forward beats torch's for acting (benchmarks/bench_compiled.py); for
-# LSTM-RL torch's vectorised sigmoid / tanh win, so it keeps torch's forward
-FASTER_INFERENCE = ("lm-sarl",)
+KERNELS = {"lm-sarl": lm_sarl_compiled, "lstm-rl": lstm_rl_compiled,
+           "gat-drl": gat_drl_compiled}
+# where the compiled forward beats torch's for acting (benchmarks/step_speed.py); for LSTM-RL
+# torch's vectorised sigmoid / tanh win, so it keeps torch's forward
+FASTER_INFERENCE = ("lm-sarl", "gat-drl")
 
 
 def compiled_available(model: nn.Module) -> bool:
@@ -46,7 +49,7 @@ def _gather(S: np.ndarray, T: np.ndarray, idx: np.ndarray) -> tuple[np.ndarray, 
 
 
 class CompiledValueNet:
-    """The compiled step / forward of one LM-SARL or LSTM-RL model (see the module docstring)."""
+    """The compiled step / forward of one LM-SARL, LSTM-RL or GAT-DRL model (see the module docstring)."""
 
     def __init__(self, model: nn.Module, flat: torch.Tensor | None = None,
                  precision: str = "float32"):

@@ -28,7 +28,6 @@ from herdrl.models.compiled_ops import (
     tanh_,
 )
 
-
 PRECISIONS = ("float32",)  # overhead-bound: bfloat16 products would gain nothing
 
 
