@@ -86,6 +86,7 @@ from herdrl.learn.validation import (  # noqa: F401 - benchmarks import validati
 )
 from herdrl.models import FRAMES, METHODS, build_model
 from herdrl.models.compiled_step import use_compiled_inference
+from herdrl.models.fast_dropout import use_fast_dropout
 from herdrl.policies.observation import current_rows
 from herdrl.policies.value_policy import ValuePolicy, epsilon_greedy
 from herdrl.sim.config import EnvConfig, Scenario
@@ -136,6 +137,8 @@ class Trainer:
         if isinstance(self.learner, CompiledUpdate):  # acting and TD targets compiled too
             for net in (self.model, self.target):
                 use_compiled_inference(net, cfg.precision)
+        for net in (self.model, self.target):  # ST2: hashed dropout masks (fast_dropout.py)
+            use_fast_dropout(net)
         self.optimizer = self.learner.optimizer
         self.policy = acting_policy(cfg, self.model)
         self.spec = self.policy.spec

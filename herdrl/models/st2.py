@@ -10,7 +10,9 @@ Attention: 8 heads of 16. `authors_attention=True` is the authors' version, in w
 are replaced by the token-mean of the queries: every logit of a row is equal, so the softmax
 is uniform and a token's output is the mean of the values (then attention dropout). False is
 ordinary softmax(q·kᵀ/4) attention. Dropout p = 0.1 everywhere, active in train() mode only;
-note the authors evaluate with dropout on (they never call eval()).
+note the authors evaluate with dropout on (they never call eval()). The trainer switches its
+networks to hashed dropout masks (fast_dropout.py: the same dropout, ~30x cheaper masks);
+evaluation keeps torch's.
 """
 from __future__ import annotations
 
@@ -19,6 +21,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from herdrl.models.common import SELF_DIM
+from herdrl.models.fast_dropout import Dropout, fast_dropout
 
 FRAMES = 3
 
@@ -40,8 +43,9 @@ class ST2Attention(nn.Module):
         self.dim, self.heads, self.authors_attention = dim, heads, authors_attention
         self.qkv = _xavier(nn.Linear(dim, 3 * dim))
         self.out = _xavier(nn.Linear(dim, dim))
-        self.attn_dropout = nn.Dropout(dropout)
-        self.proj_dropout = nn.Dropout(dropout)
+        self.attn_dropout = Dropout(dropout)
+        self.proj_dropout = Dropout(dropout)
+        self.hashed_dropout = False  # use_fast_dropout sets it for the trainer's networks
 
     def _heads(self, t: torch.Tensor) -> torch.Tensor:  # (B, L, C) -> (B, heads, L, C/heads)
         return t.unflatten(-1, (self.heads, self.dim // self.heads)).transpose(1, 2)
@@ -58,8 +62,12 @@ class ST2Attention(nn.Module):
                 z = F.linear(x.mean(dim=1, keepdim=True), w_v, b_v)
         else:
             q, k, v = (self._heads(t) for t in self.qkv(x).chunk(3, dim=-1))
-            z = F.scaled_dot_product_attention(
-                q, k, v, dropout_p=self.attn_dropout.p if self.training else 0.0)
+            p = self.attn_dropout.p if self.training else 0.0
+            if self.hashed_dropout and p > 0:  # SDPA's own dropout samples with torch's RNG
+                weights = torch.softmax(q @ k.transpose(-2, -1) * q.shape[-1] ** -0.5, dim=-1)
+                z = fast_dropout(weights, p) @ v
+            else:
+                z = F.scaled_dot_product_attention(q, k, v, dropout_p=p)
             z = z.transpose(1, 2).reshape(b, length, c)
         return self.proj_dropout(self.out(z))
 
@@ -71,8 +79,8 @@ class ST2Mlp(nn.Module):
         super().__init__()
         self.fc1 = _xavier(nn.Linear(dim, ratio * dim))
         self.fc2 = _xavier(nn.Linear(ratio * dim, dim))
-        self.dropout1 = nn.Dropout(dropout)
-        self.dropout2 = nn.Dropout(dropout)
+        self.dropout1 = Dropout(dropout)
+        self.dropout2 = Dropout(dropout)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.dropout2(self.fc2(self.dropout1(F.gelu(self.fc1(x)))))
@@ -108,7 +116,7 @@ class ST2(nn.Module):
         self.input_dim = 14 if variant == "multi" else 13
         self.authors_attention = authors_attention
         self.embedding = _xavier(nn.Linear(self.input_dim, dim))
-        self.embedding_dropout = nn.Dropout(dropout)
+        self.embedding_dropout = Dropout(dropout)
         self.spatial = ST2Block(dim, 8, dropout, authors_attention)
         self.temporal = ST2Block(dim, 8, dropout, authors_attention)
         self.head = nn.Sequential(nn.Linear(dim + SELF_DIM, 256), nn.GELU(),
