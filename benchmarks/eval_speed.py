@@ -1,0 +1,68 @@
+"""Evaluation time of every released checkpoint, per 1000 test cases.
+
+    OMP_NUM_THREADS=1 OMP_WAIT_POLICY=PASSIVE python benchmarks/eval_speed.py [--cases 100]
+        [--methods lm-sarl st2 ...] [--variants single multi]
+
+For each of the authors' checkpoints imported by `python -m herdrl import-authors` (under
+data/checkpoints/authors/), after a one-case warm-up, runs the first `--cases` test cases on the checkpoint's own
+scenario (5H / 5H2O) and profile, 64 environments at a time, as `herdrl evaluate` does, and
+prints the wall time scaled to 1000 cases (the first cases are a fair sample: case lengths do
+not trend with the case id). ST2 under the authors' profile keeps dropout on, as they
+evaluate; its time is the one the ST2 target of the speed issue speaks of.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import torch
+
+from herdrl.policies.authors import AUTHORS_MODELS
+from herdrl.policies.loader import load_policy
+from herdrl.policies.registry import authors_path
+from herdrl.sim.config import EnvConfig
+from herdrl.sim.rollout import run_episodes
+from herdrl.sim.variants import TRAIN_SCENARIO
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--cases", type=int, default=100)
+    parser.add_argument("--st2-cases", type=int, default=20,
+                        help="cases for ST2, ~100x slower per case (default 20)")
+    parser.add_argument("--methods", nargs="+", default=None)
+    parser.add_argument("--variants", nargs="+", default=["multi", "single"])
+    args = parser.parse_args()
+    if not (1 <= args.cases <= 1000 and 1 <= args.st2_cases <= 1000):
+        parser.error("--cases and --st2-cases must be in 1..1000")
+    torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
+    print(f"{'checkpoint':28s} {'scenario':8s} {'cases':>5s} {'wall s':>7s} "
+          f"{'s / 1000 cases':>14s}")
+    for (variant, folder), method in sorted(AUTHORS_MODELS.items()):
+        if variant not in args.variants or (args.methods and method not in args.methods):
+            continue
+        path = authors_path(method, variant)
+        if path is None or not path.exists():
+            print(f"{variant}/{folder:20s} not imported (python -m herdrl import-authors "
+                  f"../shared/authors_release)")
+            continue
+        scenario = TRAIN_SCENARIO[variant]
+        policy = load_policy(path, scenario).policy
+        cases = args.st2_cases if method == "st2" else args.cases
+        run_episodes(policy, scenario, range(1), phase="test", num_envs=1, config=EnvConfig(),
+                     progress=False)  # warm-up: compilation and first-call costs
+        torch.manual_seed(0)
+        start = time.perf_counter()
+        run_episodes(policy, scenario, range(cases), phase="test", num_envs=64,
+                     config=EnvConfig(), progress=False)
+        wall = time.perf_counter() - start
+        print(f"{variant + '/' + folder:28s} {scenario:8s} {cases:5d} {wall:7.1f} "
+              f"{wall * 1000 / cases:14.0f}")
+
+
+if __name__ == "__main__":
+    main()
