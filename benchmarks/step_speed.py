@@ -13,8 +13,9 @@ Per method and scenario it prints:
 - GFLOP/s achieved by each, against the GEMM rates measured here at the start (float32 sgemm_
   and bfloat16 at one training-shaped product);
 - acting: ms per env-step of the no-gradient forward over 16 envs x 81 candidates, divided by
-  16: the model's own forward (for HeR/HoR-DRL that is already the compiled one), and
-  LM-SARL's compiled forward, which its trainer uses;
+  16: the model's own forward (for HeR/HoR-DRL that is already the compiled one), and the
+  trainer's faster one ("fast": LM-SARL's and GAT-DRL's compiled forward, ST2 with hashed
+  dropout masks; ST2 acts in train mode, dropout on, as in training);
 - the full run these give: 750,000 (5H2O) or 500,000 (5H) updates plus the authors' mean
   episode length x episodes env-steps (41.3 / 44 steps; benchmarks/train_speed.py measures
   whole episodes, with validation and the environment, and says where the rest goes).
@@ -38,6 +39,7 @@ from herdrl.learn.updates import AutogradUpdate, make_update
 from herdrl.models import FRAMES, METHODS, build_model, input_dim
 from herdrl.models.blas import HAVE_BF16_GEMM, HAVE_SGEMM, _scratch, mm
 from herdrl.models.compiled_step import use_compiled_inference
+from herdrl.models.fast_dropout import use_fast_dropout
 
 EPISODES = {"5H2O": 15_000, "5H": 10_000}
 STEPS_PER_EPISODE = {"5H2O": 41.3, "5H": 44.0}  # the authors' mean episode lengths (data.txt)
@@ -99,6 +101,12 @@ def measure(method: str, scenario: str, quick: bool) -> dict:
     if not isinstance(fast, AutogradUpdate):
         out["paths"][type(fast).__name__] = best_median_ms(lambda: fast.step(states, targets),
                                                            repeats)
+    if method == "st2":  # the trainer's ST2: hashed dropout masks
+        hashed = build_model(method, variant, humans, others, **options)
+        use_fast_dropout(hashed)
+        learner = AutogradUpdate(hashed, 1e-3)
+        out["paths"]["hashed dropout"] = best_median_ms(lambda: learner.step(states, targets),
+                                                        repeats)
     if method == "lm-sarl" and HAVE_BF16_GEMM:
         low = make_update(build_model(method, variant, humans, others), 1e-3, "auto", "bfloat16")
         out["paths"]["compiled bfloat16"] = best_median_ms(lambda: low.step(states, targets),
@@ -107,10 +115,13 @@ def measure(method: str, scenario: str, quick: bool) -> dict:
     candidates = torch.randn(16 * 81, *shape)
     act_repeats = 2 if heavy else (5 if quick else 20)
     net = build_model(method, variant, humans, others, **options)
-    net.eval()
+    net.train(method == "st2")  # ST2 acts with dropout on in training, as the authors did
     with torch.no_grad():
         out["act_torch"] = best_median_ms(lambda: net(candidates), act_repeats) / 16
         if use_compiled_inference(net):
+            out["act_compiled"] = best_median_ms(lambda: net(candidates), act_repeats) / 16
+        if method == "st2":
+            use_fast_dropout(net)
             out["act_compiled"] = best_median_ms(lambda: net(candidates), act_repeats) / 16
     return out
 
@@ -147,7 +158,7 @@ def main() -> None:
             base = r["paths"]["autograd"]
             for k, (path, ms) in enumerate(r["paths"].items()):
                 acting = (f"{r['act_torch']:5.2f} torch" if k == 0 else
-                          (f"{act:5.2f} comp." if "act_compiled" in r and k == 1 else ""))
+                          (f"{act:5.2f} fast" if "act_compiled" in r and k == 1 else ""))
                 mflop = f"{r['mflop']:7.1f}" if k == 0 else ""
                 print(f"{method if k == 0 else '':16s} {scenario if k == 0 else '':5s} "
                       f"{mflop:>7s} | {path:18s} {ms:7.2f} "
