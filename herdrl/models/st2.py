@@ -63,7 +63,7 @@ class ST2Attention(nn.Module):
         else:
             q, k, v = (self._heads(t) for t in self.qkv(x).chunk(3, dim=-1))
             p = self.attn_dropout.p if self.training else 0.0
-            if self.hashed_dropout and p > 0:  # SDPA's own dropout samples with torch's RNG
+            if self.hashed_dropout and p > 0 and q.dtype == torch.float32:  # SDPA: torch RNG
                 weights = torch.softmax(q @ k.transpose(-2, -1) * q.shape[-1] ** -0.5, dim=-1)
                 z = fast_dropout(weights, p) @ v
             else:
