@@ -74,3 +74,17 @@ def test_frame_history_of_st2_policy():
     policy.act(state, env.lookahead())
     last = model.inputs[-1].reshape(2, 81, 3, 7, 14)
     torch.testing.assert_close(last[1, 0, 0], current_rows(state, spec)[1])
+
+
+def test_an_st2_policy_runs_again_with_more_environments():
+    """The frame history is per environment: a policy used for a 1-env run and then for a 3-env
+    run starts the second with fresh histories (it used to fail with an IndexError)."""
+    from herdrl.sim.rollout import run_episodes
+
+    policy = FrameStackValuePolicy(Recorder(0.0), ObservationSpec("paper"))
+    run_episodes(policy, "3H1O", range(1), num_envs=1, progress=False)
+    model = policy.model
+    model.inputs.clear()
+    run_episodes(policy, "3H1O", range(3), num_envs=3, progress=False)
+    first = model.inputs[0].reshape(3, 81, 3, 4, -1)
+    torch.testing.assert_close(first[:, :, 0], first[:, :, 1])  # o_{t-1} = o_t at the start

@@ -90,8 +90,13 @@ class FrameStackValuePolicy(ValuePolicy):
         self._fresh: np.ndarray | None = None  # (E,) True right after reset
 
     def reset(self, env_ids) -> None:
-        if self._fresh is not None:
-            self._fresh[np.atleast_1d(env_ids)] = True
+        if self._fresh is None:
+            return
+        ids = np.atleast_1d(env_ids)
+        if ids.size and ids.max() >= self._fresh.shape[0]:
+            self._fresh = None  # a new run with more environments: model_inputs starts afresh
+        else:
+            self._fresh[ids] = True
 
     def model_inputs(self, state: JointState, look: Lookahead) -> torch.Tensor:
         """(E, A, 3, M, D): two history frames shared by all actions, then the lookahead."""
