@@ -264,3 +264,20 @@ def test_precision_is_checked_where_it_is_set():
         make_update(build_model("lstm-rl", "multi", 5, 2), 1e-3, "auto", "bfloat16")
     update = make_update(build_model("lm-sarl", "multi", 5, 2), 1e-3, "auto", "bfloat16")
     assert update.precision == "bfloat16"
+
+
+def test_a_blas_that_disagrees_with_torch_turns_the_compiled_steps_off(monkeypatch):
+    """Where sgemm_ does not give torch.mm's products, auto falls back to autograd and an
+    explicit compiled step is refused with the reason."""
+    from herdrl.models import compiled_step
+
+    monkeypatch.setattr(compiled_step, "sgemm_agrees_with_torch", lambda: False)
+    compiled_step._blas_agrees.cache_clear()
+    try:
+        model = build_model("lm-sarl", "multi", 5, 2)
+        assert isinstance(make_update(model, 1e-3, "auto"), AutogradUpdate)
+        assert not use_compiled_inference(model)
+        with pytest.raises(ValueError, match="does not give torch.mm's products"):
+            CompiledValueNet(model)
+    finally:
+        compiled_step._blas_agrees.cache_clear()

@@ -11,12 +11,19 @@ for bit.
 """
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import torch
 from torch import nn
 
 from herdrl.models import gat_drl_compiled, lm_sarl_compiled, lstm_rl_compiled
-from herdrl.models.blas import HAVE_BF16_GEMM, HAVE_SGEMM, SGEMM_MISSING
+from herdrl.models.blas import (
+    HAVE_BF16_GEMM,
+    HAVE_SGEMM,
+    SGEMM_MISSING,
+    sgemm_agrees_with_torch,
+)
 from herdrl.models.common import check_rows
 
 KERNELS = {"lm-sarl": lm_sarl_compiled, "lstm-rl": lstm_rl_compiled,
@@ -26,9 +33,16 @@ KERNELS = {"lm-sarl": lm_sarl_compiled, "lstm-rl": lstm_rl_compiled,
 FASTER_INFERENCE = ("lm-sarl", "gat-drl")
 
 
+@functools.cache
+def _blas_agrees() -> bool:
+    """Once per process: sgemm_ called as the compiled code calls it gives torch.mm's product
+    (an ILP64 or otherwise different BLAS would not)."""
+    return HAVE_SGEMM and sgemm_agrees_with_torch()
+
+
 def compiled_available(model: nn.Module) -> bool:
-    """True if `model` has a compiled step and this torch build exports sgemm_."""
-    return HAVE_SGEMM and getattr(model, "name", None) in KERNELS
+    """True if `model` has a compiled step and this torch build's sgemm_ can serve it."""
+    return getattr(model, "name", None) in KERNELS and _blas_agrees()
 
 
 def parameter_spans(model: nn.Module) -> dict:
@@ -49,7 +63,8 @@ def _gather(S: np.ndarray, T: np.ndarray, idx: np.ndarray) -> tuple[np.ndarray, 
 
 
 class CompiledValueNet:
-    """The compiled step / forward of one LM-SARL, LSTM-RL or GAT-DRL model (see the module docstring)."""
+    """The compiled step / forward of one LM-SARL, LSTM-RL or GAT-DRL model (see the module
+    docstring)."""
 
     def __init__(self, model: nn.Module, flat: torch.Tensor | None = None,
                  precision: str = "float32"):
@@ -58,6 +73,9 @@ class CompiledValueNet:
             raise ValueError(f"no compiled step for {name}; it exists for {sorted(KERNELS)}")
         if not HAVE_SGEMM:
             raise ValueError(f"the compiled step cannot run: {SGEMM_MISSING}")
+        if not _blas_agrees():
+            raise ValueError("the compiled step cannot run: this torch's sgemm_ does not give "
+                             "torch.mm's products (another BLAS interface)")
         kernel = KERNELS[name]
         if precision not in kernel.PRECISIONS:
             raise ValueError(f"{name}'s compiled step runs in {' or '.join(kernel.PRECISIONS)}, "
