@@ -35,7 +35,7 @@ def _fake_cache(monkeypatch, outcomes, *, known=("authors", "ours"), not_compute
         if k.method in not_computed:
             raise rc.NotComputed(k.method)
         records = [_record(i, s) for i, s in enumerate(outcomes[k.method][:evaluation.cases])]
-        return SimpleNamespace(records=records, label="cached")
+        return SimpleNamespace(records=records, label="cached", stored_label="cached")
 
     monkeypatch.setattr(rc, "known_checkpoints", known_checkpoints)
     monkeypatch.setattr(rc, "lookup", lookup)
@@ -133,7 +133,8 @@ def test_ours_is_pooled_over_training_seeds(monkeypatch):
 
     def lookup(k, evaluation, *, compute):
         return SimpleNamespace(records=[_record(i, s) for i, s in
-                                        enumerate(outcomes[k.method, k.seed])], label="cached")
+                                        enumerate(outcomes[k.method, k.seed])], label="cached",
+                               stored_label="cached")
 
     monkeypatch.setattr(rc, "known_checkpoints", known_checkpoints)
     monkeypatch.setattr(rc, "lookup", lookup)

@@ -61,8 +61,12 @@ def test_compute_then_cache_then_subset(dirs):
     assert meta["rebuilt_for"] is None and meta["checkpoint_sha256_16"] == known.sha
     again = rc.lookup(known, EvalSettings.of("5H2O", cases=4))
     assert again.origin == "cache" and again.summary == first.summary
+    # the log says how this call got it; tables say where it is, the same both times
+    assert (first.label, again.label) == ("evaluated now", "cached")
+    assert first.stored_label == again.stored_label == "cached"
     sub = rc.lookup(known, EvalSettings.of("5H2O", cases=2))
     assert sub.origin == "cache" and sub.subset and len(sub.records) == 2
+    assert sub.stored_label == "cached, first 2 of 4 cases"
     assert sub.records == first.records[:2]
     summary, path = rc.evaluate_cached(known, "5H2O", cases=4)
     assert path == first.path and summary == first.summary

@@ -350,7 +350,7 @@ def test_evaluation_rows_add_a_seed_mean_per_setting(monkeypatch):
     def lookup(k, evaluation, *, compute):
         assert evaluation.cases == 4 and str(evaluation.scenario) == "5H"
         records = [_record(i, status, 40 + i) for i, status in enumerate(outcomes[k.seed])]
-        return SimpleNamespace(records=records, meta={}, label="cached")
+        return SimpleNamespace(records=records, meta={}, label="cached", stored_label="cached")
 
     monkeypatch.setattr(rc, "known_checkpoints",
                         lambda method, variant, source: known if source == "ours" else [])

@@ -176,7 +176,16 @@ class Result:
 
     @property
     def label(self) -> str:
-        text = "cached" if self.origin == "cache" else "evaluated now"
+        """How this call got the result: 'cached' or 'evaluated now' (for progress logs)."""
+        return self._with_cases("cached" if self.origin == "cache" else "evaluated now")
+
+    @property
+    def stored_label(self) -> str:
+        """'cached' whichever way this call got it: a computed result is in the cache too.
+        Tables use this, so that a table is the same whether or not its build computed it."""
+        return self._with_cases("cached")
+
+    def _with_cases(self, text: str) -> str:
         if self.subset:
             text += f", first {len(self.records)} of {self.meta['cases']} cases"
         return text

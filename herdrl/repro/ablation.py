@@ -139,7 +139,7 @@ def _compared(table: Ablation, pair: Pair, label: str, source: str, ra, rb,
               resamples: int) -> None:
     ca, cb = (stats.CaseArrays.from_records(r.records) for r in (ra, rb))
     row = {"scenario": pair.scenario, "a": pair.a, "b": pair.b, "source": source,
-           "status": f"{ra.label} / {rb.label}", "cases": len(ca)}
+           "status": f"{ra.stored_label} / {rb.stored_label}", "cases": len(ca)}
     texts = []
     for metric in pv.METRICS:
         scale, digits = pv.COLUMNS[metric][3], pv.COLUMNS[metric][4]

@@ -490,7 +490,7 @@ def _evaluated_row(rc, how: _RowOptions, k) -> Row:
         notes.append("in the authors' release, not in the paper")
     if how.fewer_cases:
         notes.append(f"{how.evaluation.cases} test cases (ST2 acts ~100x slower)")
-    row = result_row(group, method, k.label, setting, res.label,
+    row = result_row(group, method, k.label, setting, res.stored_label,
                      CaseArrays.from_records(res.records), paper, notes, how.resamples,
                      how.seed)
     wall = res.meta.get("wall_time_s")
