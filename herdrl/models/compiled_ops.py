@@ -120,6 +120,19 @@ def linear_input_grad(P, layer, dy, rows, low, s):
 
 
 @njit(cache=True)
+def mse_grad(v, y):
+    """(mean squared error of v against y, its gradient 2 (v - y) / B as float32)."""
+    b = v.size
+    dv = np.empty(b, np.float32)
+    loss = 0.0
+    for i in range(b):
+        diff = v[i] - y[i]
+        loss += diff * diff
+        dv[i] = np.float32(2.0 / b) * diff
+    return loss / b, dv
+
+
+@njit(cache=True)
 def mlp_forward(P, tab, first, last, x, rows, relu_last, low, s):
     """Layers first..last-1 of an MLP table, ReLU after each but the MLP's last (and after
     that one too if relu_last). Returns [x, out_first, ..., out_last-1]."""

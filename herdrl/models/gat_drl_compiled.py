@@ -25,6 +25,7 @@ from herdrl.models.compiled_ops import (
     mlp_backward,
     mlp_forward,
     mlp_table,
+    mse_grad,
 )
 
 PRECISIONS = ("float32",)
@@ -188,13 +189,7 @@ def step(X, y, P, G, tab, nl, att):
     n = m + 1
     (robot, others, nodes, h1, hid0, logit0, att0, q1, hid1, logit1, att1,
      head) = _forward(X, P, tab, nl, att, s)
-    v = head[-1]
-    dv = np.empty(b, np.float32)
-    loss = 0.0
-    for i in range(b):
-        diff = v[i] - y[i]
-        loss += diff * diff
-        dv[i] = np.float32(2.0 / b) * diff
+    loss, dv = mse_grad(head[-1], y)
     dh2 = mlp_backward(P, G, tab[2], 0, nl[2], head, dv, b, True, True, False, s)
     dq1 = np.zeros(b * F, np.float32)
     dh1 = np.zeros(b * n * F, np.float32)
@@ -213,4 +208,4 @@ def step(X, y, P, G, tab, nl, att):
         do[i * m * F:(i + 1) * m * F] = dnodes[(i * n + 1) * F:(i * n + n) * F]
     mlp_backward(P, G, tab[0], 0, nl[0], robot, dr, b, True, False, False, s)
     mlp_backward(P, G, tab[1], 0, nl[1], others, do, b * m, True, False, False, s)
-    return loss / b
+    return loss

@@ -29,6 +29,7 @@ from herdrl.models.compiled_ops import (
     mlp_backward,
     mlp_forward,
     mlp_table,
+    mse_grad,
     relu_,
     relu_grad_,
 )
@@ -120,13 +121,7 @@ def step(X, y, P, G, tab, nl, low):
     b, n = X.shape[0], X.shape[1]
     rows = b * n
     enc, feat, m, a1, att, weight, head = _forward(X, P, tab, nl, low, s)
-    v = head[-1]
-    dv = np.empty(b, np.float32)
-    loss = 0.0
-    for i in range(b):
-        diff = v[i] - y[i]
-        loss += diff * diff
-        dv[i] = np.float32(2.0 / b) * diff
+    loss, dv = mse_grad(head[-1], y)
     dz = mlp_backward(P, G, tab[3], 0, nl[3], head, dv, b, False, True, low, s)
     e, f = enc[-1], feat[-1]
     de_, df_ = tab[0, nl[0] - 1, OUT], tab[1, nl[1] - 1, OUT]
@@ -173,4 +168,4 @@ def step(X, y, P, G, tab, nl, low):
             for c in range(de_):
                 de[base + c] += de_f[base + c] + dm[i * de_ + c] * inv_n
     mlp_backward(P, G, tab[0], 0, nl[0], enc, de, rows, True, False, low, s)
-    return loss / b
+    return loss

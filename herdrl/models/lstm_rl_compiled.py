@@ -24,6 +24,7 @@ from herdrl.models.compiled_ops import (
     mlp_backward,
     mlp_forward,
     mlp_table,
+    mse_grad,
     sigmoid_,
     tanh_,
 )
@@ -114,13 +115,7 @@ def step(X, y, P, G, tab, nl, lo, hidden, width):
     rows, g4 = b * n, 4 * hidden
     bh, bg = b * hidden, b * g4
     enc, gates, cell, tanh_c, h, head = _forward(X, P, tab, nl, lo, hidden, width, s)
-    v = head[-1]
-    dv = np.empty(b, np.float32)
-    loss = 0.0
-    for i in range(b):
-        diff = v[i] - y[i]
-        loss += diff * diff
-        dv[i] = np.float32(2.0 / b) * diff
+    loss, dv = mse_grad(head[-1], y)
     dz = mlp_backward(P, G, tab[1], 0, nl[1], head, dv, b, False, True, False, s)
     zw = SELF_DIM + hidden
     dh = np.empty(bh, np.float32)
@@ -163,4 +158,4 @@ def step(X, y, P, G, tab, nl, lo, hidden, width):
     copy_into(G[lo[3]:lo[3] + g4], G[lo[2]:lo[2] + g4])
     if nl[0] > 0:
         mlp_backward(P, G, tab[0], 0, nl[0], enc, du, rows, False, False, False, s)
-    return loss / b
+    return loss

@@ -40,6 +40,10 @@ from herdrl.models.blas import (  # noqa: F401 - HAVE_SGEMM, SGEMM_MISSING are r
     sgemm_agrees_with_torch,
 )
 from herdrl.models.common import SELF_DIM, check_rows
+from herdrl.models.compiled_ops import add_into as _add_into
+from herdrl.models.compiled_ops import copy_into as _copy_into
+from herdrl.models.compiled_ops import relu_ as _relu
+from herdrl.models.compiled_ops import relu_grad_ as _relu_grad
 
 
 class Layout(NamedTuple):
@@ -94,22 +98,6 @@ def fused_available() -> bool:
     return fused_fence().ok
 
 
-@njit(cache=True)
-def _relu(x):
-    zero = np.float32(0.0)
-    for r in range(x.size):  # a select, not a branch: it vectorises, and keeps NaN
-        v = x[r]
-        x[r] = max(v, zero)
-
-
-@njit(cache=True)
-def _relu_grad(d, out):
-    """d = d where out > 0 else 0, in place (torch's threshold_backward at 0)."""
-    zero = np.float32(0.0)
-    for r in range(d.size):
-        d[r] = d[r] if out[r] > zero else zero
-
-
 # Bias gradients are column sums; they follow the order of torch's float sum over a matrix's
 # rows (aten/src/ATen/native/cpu/SumKernel.cpp, cascade_sum), so that they are bitwise the
 # torch kernel's: sums of 16-row chunks, chunk sums added up in levels (multi_row_sum), and for
@@ -118,19 +106,8 @@ def _relu_grad(d, out):
 VEC = 8  # floats per vector in those kernels (AVX2 width; also on AVX-512 machines, measured)
 
 
-# Loops over zero-based views: an index from range() needs no negative-index wraparound, so
-# numba's LLVM vectorises them (with computed offsets it did not: 4x slower).
-@njit(cache=True)
-def _add_into(a, b):
-    """a += b (same length)."""
-    for c in range(a.size):
-        a[c] += b[c]
-
-
-@njit(cache=True)
-def _copy_into(a, b):
-    for c in range(a.size):
-        a[c] = b[c]
+# The elementwise loops (_relu, _add_into, ...) are compiled_ops' (loops over zero-based
+# views, which numba's LLVM vectorises).
 
 
 @njit(cache=True)
