@@ -9,6 +9,11 @@ scenario (5H / 5H2O) and profile, 64 environments at a time, as `herdrl evaluate
 prints the wall time scaled to 1000 cases (the first cases are a fair sample: case lengths do
 not trend with the case id). ST2 under the authors' profile keeps dropout on, as they
 evaluate; its time is the one the ST2 target of the speed issue speaks of.
+
+For LM-SARL and GAT-DRL it times both forwards side by side: torch's layers
+(load_policy(..., compiled=False)) and evaluation's default, the compiled float32 forward with
+near-ties settled by torch's layers, and says whether the two gave the same outcome in every
+case and how many environment-steps were recomputed with torch.
 """
 from __future__ import annotations
 
@@ -21,6 +26,7 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import torch
 
+from herdrl.models.compiled_step import FASTER_INFERENCE
 from herdrl.policies.authors import AUTHORS_MODELS
 from herdrl.policies.loader import load_policy
 from herdrl.policies.registry import authors_path
@@ -40,8 +46,8 @@ def main() -> None:
     if not (1 <= args.cases <= 1000 and 1 <= args.st2_cases <= 1000):
         parser.error("--cases and --st2-cases must be in 1..1000")
     torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
-    print(f"{'checkpoint':28s} {'scenario':8s} {'cases':>5s} {'wall s':>7s} "
-          f"{'s / 1000 cases':>14s}")
+    print(f"{'checkpoint':28s} {'scenario':8s} {'forward':8s} {'cases':>5s} {'wall s':>7s} "
+          f"{'s / 1000 cases':>14s}  notes")
     for (variant, folder), method in sorted(AUTHORS_MODELS.items()):
         if variant not in args.variants or (args.methods and method not in args.methods):
             continue
@@ -51,17 +57,28 @@ def main() -> None:
                   f"../shared/authors_release)")
             continue
         scenario = TRAIN_SCENARIO[variant]
-        policy = load_policy(path, scenario).policy
         cases = args.st2_cases if method == "st2" else args.cases
-        run_episodes(policy, scenario, range(1), phase="test", num_envs=1, config=EnvConfig(),
-                     progress=False)  # warm-up: compilation and first-call costs
-        torch.manual_seed(0)
-        start = time.perf_counter()
-        run_episodes(policy, scenario, range(cases), phase="test", num_envs=64,
-                     config=EnvConfig(), progress=False)
-        wall = time.perf_counter() - start
-        print(f"{variant + '/' + folder:28s} {scenario:8s} {cases:5d} {wall:7.1f} "
-              f"{wall * 1000 / cases:14.0f}")
+        forwards = ["torch", "compiled"] if method in FASTER_INFERENCE else ["torch"]
+        outcomes = {}
+        for forward in forwards:
+            policy = load_policy(path, scenario, compiled=(forward == "compiled")).policy
+            run_episodes(policy, scenario, range(1), phase="test", num_envs=1,
+                         config=EnvConfig(), progress=False)  # warm-up: compilation, first calls
+            policy.torch_rechecks = 0
+            torch.manual_seed(0)
+            start = time.perf_counter()
+            records = run_episodes(policy, scenario, range(cases), phase="test", num_envs=64,
+                                   config=EnvConfig(), progress=False)
+            wall = time.perf_counter() - start
+            outcomes[forward] = [(r.status, r.steps, r.total_reward) for r in records]
+            note = ""
+            if forward == "compiled":
+                same = outcomes["compiled"] == outcomes["torch"]
+                steps = sum(r.steps for r in records)
+                note = (f"same outcomes as torch's: {'yes' if same else 'NO'}; "
+                        f"{policy.torch_rechecks} of ~{steps} env-steps settled by torch")
+            print(f"{variant + '/' + folder:28s} {scenario:8s} {forward:8s} {cases:5d} "
+                  f"{wall:7.1f} {wall * 1000 / cases:14.0f}  {note}", flush=True)
 
 
 if __name__ == "__main__":

@@ -88,3 +88,43 @@ def test_an_st2_policy_runs_again_with_more_environments():
     run_episodes(policy, "3H1O", range(3), num_envs=3, progress=False)
     first = model.inputs[0].reshape(3, 81, 3, 4, -1)
     torch.testing.assert_close(first[:, :, 0], first[:, :, 1])  # o_{t-1} = o_t at the start
+
+
+class TwoForwards(torch.nn.Module):
+    """Stub with a 'compiled' forward that differs from the 'torch' one by a rounding-sized
+    offset on action 1 of every environment (rows of one environment are contiguous)."""
+
+    def __init__(self, num_act, offset):
+        super().__init__()
+        self.compiled_inference, self.num_act, self.offset, self.torch_calls = True, num_act, \
+            offset, []
+
+    def forward(self, x):
+        v = torch.zeros(x.shape[0])
+        if self.compiled_inference:
+            v[1::self.num_act] += self.offset
+        else:
+            self.torch_calls.append(x.shape[0])
+        return v
+
+
+def test_near_ties_of_a_compiled_forward_are_settled_by_torchs_layers():
+    env = VecCrowdEnv(3, "5H2O")
+    env.reset([0, 1, 2], phase="test")
+    state, look = env.observe(), env.lookahead()
+    num_act = look.outcome.reward.shape[1]
+    look.outcome.reward[:] = 0.0
+    look.outcome.reward[2, 5] = 1.0  # environment 2 has a clear winner
+    spec = ObservationSpec("paper")
+    plain = ValuePolicy(TwoForwards(num_act, 1e-6), spec)
+    np.testing.assert_array_equal(plain.act(state, look), [1, 1, 5])  # the compiled choice
+    assert plain.torch_rechecks == 0 and plain.model.torch_calls == []
+    settled = ValuePolicy(TwoForwards(num_act, 1e-6), spec)
+    settled.tie_margin = 2e-5
+    np.testing.assert_array_equal(settled.act(state, look), [0, 0, 5])  # torch's: first max
+    assert settled.torch_rechecks == 2 and settled.model.torch_calls == [2 * num_act]
+    assert settled.model.compiled_inference  # switched back on
+    far = ValuePolicy(TwoForwards(num_act, 1e-3), spec)  # a gap beyond the margin stands
+    far.tie_margin = 2e-5
+    np.testing.assert_array_equal(far.act(state, look), [1, 1, 5])
+    assert far.torch_rechecks == 0

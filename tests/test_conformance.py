@@ -91,3 +91,38 @@ def test_nonstop_humans_outcomes(shared_dir, key):
         r = ref[str(rec.case)]
         assert (rec.status, rec.nav_time) == (r["status"], r["time"]), (key, rec.case)
         assert rec.total_reward == pytest.approx(r["total_reward"], abs=1e-4), (key, rec.case)
+
+
+COMPILED = [k for k in DETERMINISTIC if k.split("/")[1] in ("SARL", "GAT_DRL")]
+FOLDERS_CSV = Path(__file__).resolve().parents[1] / "data" / "results" / "authors_release"
+
+
+@pytest.mark.parametrize("key", COMPILED)
+def test_compiled_forward_keeps_the_released_outcomes(shared_dir, key):
+    """Evaluation's default compiled float32 forward with near-ties settled by torch's layers
+    (load_policy) gives the released checkpoints the reference outcomes of cases 0-4 and,
+    under the results' setting (numba ORCA, new-goal humans), the committed per-case results
+    of the first 64 test cases, which torch's layers produced."""
+    import csv
+
+    from herdrl.models.compiled_step import compiled_available, use_compiled_inference
+    from herdrl.policies.loader import TIE_MARGIN
+
+    policy, scenario = authors_policy(shared_dir, key)
+    if not compiled_available(policy.model):
+        pytest.skip("this torch build's sgemm_ cannot serve the compiled forward")
+    assert use_compiled_inference(policy.model)
+    policy.tie_margin = TIE_MARGIN
+    records = run_episodes(policy, scenario, range(5), config=STOP, orca_backend="rvo2",
+                           num_envs=5, progress=False)
+    for rec, ref in zip(records, REF["released_stop_humans"][key]["cases"]):
+        got = (rec.status, rec.nav_time, rec.discomfort_steps)
+        assert got == (ref["status"], ref["time"], ref["discomfort_steps"]), (key, rec.case)
+    variant, folder = key.split("/")
+    with open(FOLDERS_CSV / f"{variant}_{folder}_new-goal_numba.csv") as fh:
+        committed = list(csv.DictReader(fh))[:64]
+    records = run_episodes(policy, scenario, range(64), config=NONSTOP, num_envs=64,
+                           progress=False)
+    for rec, row in zip(records, committed):
+        assert (rec.status, rec.steps) == (row["status"], int(row["steps"])), (key, rec.case)
+        assert rec.total_reward == pytest.approx(float(row["total_reward"]), abs=1e-9)

@@ -87,3 +87,35 @@ def test_unreadable_files_are_not_cannot_run(tmp_path):
     assert not isinstance(err.value, CannotRun)
     with pytest.raises(FileNotFoundError):
         load_policy(tmp_path / "missing.pt")
+
+
+@pytest.mark.parametrize("variant,humans,other", [("multi", 5, 2), ("single", 5, 0),
+                                                   ("multi", 20, 1)])
+@pytest.mark.parametrize("method", ["lm-sarl", "lstm-rl", "gat-drl"])
+def test_compiled_forward_is_the_default_and_agrees_with_torch(tmp_path, method, variant,
+                                                                humans, other):
+    from herdrl.models.compiled_step import (
+        CHUNK_ROWS,
+        FASTER_INFERENCE,
+        compiled_available,
+        use_compiled_inference,
+    )
+
+    path, model = _save(tmp_path, method, variant, humans, other)
+    if not compiled_available(model):
+        pytest.skip("this torch build's sgemm_ cannot serve the compiled forward")
+    loaded = load_policy(path).policy
+    fast = loaded.model
+    slow = load_policy(path, compiled=False).policy.model
+    assert not slow.compiled_inference
+    assert fast.compiled_inference == (method in FASTER_INFERENCE)  # LSTM-RL: torch's is faster
+    assert (loaded.tie_margin is not None) == (method in FASTER_INFERENCE)
+    use_compiled_inference(fast, methods=(method,))  # the compiled forward of all three
+    n = humans + other
+    rows = torch.randn(3 * CHUNK_ROWS // n + 5, n, model.input_dim)  # several chunks
+    with torch.no_grad():
+        got, want = fast(rows), slow(rows)
+    assert torch.allclose(got, want, rtol=1e-4, atol=1e-5), (got - want).abs().max()
+    with torch.no_grad():  # a batch of one sample is not chunked
+        assert torch.allclose(fast(rows[:1]), slow(rows[:1]), rtol=1e-4, atol=1e-5)
+    assert fast(rows[:4]).requires_grad  # with gradients: torch's layers

@@ -41,3 +41,14 @@ def check_rows(states: torch.Tensor, input_dim: int, name: str,
     if states.shape[1] < 1:
         raise ValueError(f"{name} needs at least one agent row")
     return int(states.shape[0]), int(states.shape[1])
+
+
+def compiled_value(model: nn.Module, states: torch.Tensor) -> torch.Tensor | None:
+    """V(states) through the model's compiled forward when it is switched on
+    (compiled_step.use_compiled_inference) and no gradient is wanted; None otherwise, so that
+    forward() goes on with torch's layers."""
+    if not (getattr(model, "compiled_inference", False) and not torch.is_grad_enabled()):
+        return None
+    from herdrl.models.compiled_step import packed_value  # it imports the model modules
+
+    return packed_value(model, states)

@@ -28,9 +28,14 @@ from herdrl.models.common import check_rows
 
 KERNELS = {"lm-sarl": lm_sarl_compiled, "lstm-rl": lstm_rl_compiled,
            "gat-drl": gat_drl_compiled}
-# where the compiled forward beats torch's for acting (benchmarks/step_speed.py); for LSTM-RL
-# torch's vectorised sigmoid / tanh win, so it keeps torch's forward
+# where the compiled forward beats torch's, for acting (benchmarks/step_speed.py) and for
+# evaluation (benchmarks/eval_speed.py); for LSTM-RL torch's vectorised sigmoid / tanh win
+# (evaluating the released multi-robot LSTM-RL took 60 s per 1000 cases compiled, 51 s torch)
 FASTER_INFERENCE = ("lm-sarl", "gat-drl")
+# value() runs a large batch (evaluation: 64 environments x 81 actions) in chunks of about this
+# many rows, so that the activations of a chunk stay in the L2 cache (LM-SARL 5H2O, 5184
+# samples: ~2x faster than one call)
+CHUNK_ROWS = 1024
 
 
 @functools.cache
@@ -125,15 +130,23 @@ class CompiledValueNet:
         x = self._rows(states)
         if x.shape[0] == 0:
             return torch.zeros(0)
-        return torch.from_numpy(self.kernel.value(x, P, *self.layout))
+        step = max(1, CHUNK_ROWS // max(1, x.shape[1]))
+        if x.shape[0] <= step:
+            return torch.from_numpy(self.kernel.value(x, P, *self.layout))
+        out = np.empty(x.shape[0], np.float32)
+        for i in range(0, x.shape[0], step):  # each sample is independent: chunks stay in cache
+            out[i:i + step] = self.kernel.value(x[i:i + step], P, *self.layout)
+        return torch.from_numpy(out)
 
 
-def use_compiled_inference(model: nn.Module, precision: str = "float32") -> bool:
-    """Let `model` compute V without gradients through the compiled forward where that is
-    faster (FASTER_INFERENCE), with its products in `precision`; returns whether it does. For
-    the trainer's own networks only: evaluation and validation build their models afresh,
-    with torch's float32 forward."""
-    if not (compiled_available(model) and model.name in FASTER_INFERENCE):
+def use_compiled_inference(model: nn.Module, precision: str = "float32",
+                           methods=FASTER_INFERENCE) -> bool:
+    """Let `model` compute V without gradients through the compiled forward if it is one of
+    `methods` (default FASTER_INFERENCE: where that beats torch's forward, for the trainer's
+    acting and for evaluation's 64 environments x 81 actions alike), with its products in
+    `precision`; returns whether it does. The trainer and load_policy (evaluation, float32,
+    near-ties settled by torch's layers) call it."""
+    if not (compiled_available(model) and model.name in methods):
         return False
     model.__dict__.pop("_compiled_net", None)
     model.__dict__["_compiled_precision"] = precision

@@ -15,6 +15,7 @@ from torch import nn
 from herdrl.models.common import (
     SELF_DIM,
     check_rows,
+    compiled_value,
     init_xavier_uniform_zero_bias,
     mlp,
 )
@@ -66,8 +67,7 @@ class GATDRL(nn.Module):
         self.value_net = mlp(32, [150, 100, 100, 1], last_relu=True)
         init_xavier_uniform_zero_bias(self)  # the authors' training-time init
         self._masks: dict = {}
-        # the trainer's own networks compute V without gradients through the compiled
-        # forward (compiled_step.use_compiled_inference); evaluation keeps torch's
+        # True: V without gradients through the compiled forward (use_compiled_inference)
         self.compiled_inference = False
 
     def blocked(self, n: int, device: torch.device) -> torch.Tensor:
@@ -80,12 +80,9 @@ class GATDRL(nn.Module):
         return self._masks[key]
 
     def forward(self, states: torch.Tensor) -> torch.Tensor:
-        if self.compiled_inference and not torch.is_grad_enabled():
-            from herdrl.models.compiled_step import (
-                packed_value,  # it imports this module
-            )
-
-            return packed_value(self, states)
+        fast = compiled_value(self, states)
+        if fast is not None:
+            return fast
         _, n = check_rows(states, self.input_dim, self.name)
         x = torch.cat([self.w_r(states[:, 0, :SELF_DIM]).unsqueeze(1),
                        self.w_h(states[:, :, SELF_DIM:])], dim=1)  # (B, 1+N, 32)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from herdrl.models.common import SELF_DIM, check_rows, mlp
+from herdrl.models.common import SELF_DIM, check_rows, compiled_value, mlp
 
 
 class LMSARL(nn.Module):
@@ -25,8 +25,7 @@ class LMSARL(nn.Module):
         self.mlp2 = mlp(100, [100, 50])
         self.attention = mlp(200, [100, 100, 1])
         self.mlp3 = mlp(SELF_DIM + 50, [150, 100, 100, 1])
-        # the trainer's own networks compute V without gradients through the compiled
-        # forward (compiled_step.use_compiled_inference); evaluation keeps torch's
+        # True: V without gradients through the compiled forward (use_compiled_inference)
         self.compiled_inference = False
 
     def attention_weights(self, states: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -39,11 +38,8 @@ class LMSARL(nn.Module):
         return w, torch.bmm(w.unsqueeze(1), f).squeeze(1)
 
     def forward(self, states: torch.Tensor) -> torch.Tensor:
-        if self.compiled_inference and not torch.is_grad_enabled():
-            from herdrl.models.compiled_step import (
-                packed_value,  # it imports this module
-            )
-
-            return packed_value(self, states)
+        fast = compiled_value(self, states)
+        if fast is not None:
+            return fast
         _, pooled = self.attention_weights(states)
         return self.mlp3(torch.cat([states[:, 0, :SELF_DIM], pooled], dim=1)).squeeze(-1)

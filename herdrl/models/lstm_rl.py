@@ -11,7 +11,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from herdrl.models.common import SELF_DIM, check_rows, mlp
+from herdrl.models.common import SELF_DIM, check_rows, compiled_value, mlp
 
 
 class LSTMRL(nn.Module):
@@ -30,8 +30,13 @@ class LSTMRL(nn.Module):
         self.lstm = nn.LSTM(hidden if interaction_module else self.input_dim, hidden,
                             batch_first=True)
         self.mlp = mlp(SELF_DIM + hidden, [150, 100, 100, 1])
+        # True: V without gradients through the compiled forward (use_compiled_inference)
+        self.compiled_inference = False
 
     def forward(self, states: torch.Tensor) -> torch.Tensor:
+        fast = compiled_value(self, states)
+        if fast is not None:
+            return fast
         check_rows(states, self.input_dim, self.name)
         seq = self.mlp1(states) if self.mlp1 is not None else states
         _, (h_n, _) = self.lstm(seq)

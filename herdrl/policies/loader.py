@@ -20,9 +20,17 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from herdrl.models import OPTIONS, POSITIONAL, build_model
+from herdrl.models.compiled_step import use_compiled_inference
 from herdrl.policies.checkpoints import read_checkpoint
 from herdrl.policies.value_policy import ValuePolicy, value_policy_for
 from herdrl.sim.config import Scenario
+
+
+# top-2 Q gaps below this are settled with torch's layers (ValuePolicy.tie_margin): twice
+# the compiled-vs-torch tolerance of tests/test_loader.py (1e-5 on random rows; on the released
+# LM-SARL's evaluation inputs the largest difference seen was 1.3e-6). About 1 % of the
+# environment-steps fall under it.
+TIE_MARGIN = 2e-5
 
 
 class CannotRun(ValueError):
@@ -63,9 +71,17 @@ def _first_line(err: BaseException) -> str:
 
 
 def load_policy(checkpoint: Path | str, scenario: Scenario | str | None = None,
-                profile: str | None = None, *, what: str | None = None) -> LoadedPolicy:
+                profile: str | None = None, *, what: str | None = None,
+                compiled: bool = True) -> LoadedPolicy:
     """Load `checkpoint` (a herdrl .pt file) as the greedy value policy for `scenario` (None:
     the scenario it was trained on) with the observation `profile` (None: the checkpoint's).
+
+    `compiled` (default): LM-SARL and GAT-DRL compute their values through the compiled
+    float32 forward (herdrl.models.compiled_step, ~2x faster evaluation than torch's layers,
+    benchmarks/eval_speed.py; it agrees with torch's to ~1e-5, tests/test_loader.py), and the
+    environments whose two best actions are within TIE_MARGIN are recomputed with torch's
+    layers, so the choices are torch's (ValuePolicy.tie_margin); False keeps torch's layers.
+    Other methods always use torch's.
 
     See the module docstring for which counts a model can run. A file that is not a complete
     herdrl checkpoint, a variant that does not match the scenario, or weights that do not fit
@@ -103,4 +119,6 @@ def load_policy(checkpoint: Path | str, scenario: Scenario | str | None = None,
     # other model has dropout or batch norm, so the mode matters for ST2 only.
     model.train(method == "st2" and profile == "authors")
     policy = value_policy_for(model, method, variant, profile)
+    if compiled and use_compiled_inference(model, "float32"):
+        policy.tie_margin = TIE_MARGIN
     return LoadedPolicy(policy, dict(meta), target, trained, rebuild)

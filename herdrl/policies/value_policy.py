@@ -5,6 +5,12 @@ For every environment and every candidate action a at once:
 in float32 (the authors turn the rewards into a float32 tensor), then the first maximum wins
 (torch.argmax). One forward pass covers all environments x actions. During training an
 epsilon-greedy hook replaces the choice by a uniform random action with probability epsilon.
+
+Evaluation computes V through the compiled float32 forward where a model has one
+(herdrl.policies.loader); it differs from torch's layers by rounding (~1e-5), which can only
+change the choice where the two best actions are that close. So a policy with `tie_margin`
+set recomputes, with torch's layers, the values of every environment whose two best
+compiled Q are less than tie_margin apart: its choices are torch's, at the compiled speed.
 """
 from __future__ import annotations
 
@@ -37,6 +43,9 @@ class ValuePolicy:
         self.epsilon = float(epsilon)
         self.rng = rng or np.random.default_rng(0)
         self.last_values: torch.Tensor | None = None  # (E, A) action values of the last call
+        # with a compiled forward: recompute with torch's layers where the top-2 gap is smaller
+        self.tie_margin: float | None = None
+        self.torch_rechecks = 0  # environment-steps recomputed so (a diagnostic)
 
     def reset(self, env_ids) -> None:
         """Stateless between episodes (frame-stacking policies override this)."""
@@ -52,7 +61,21 @@ class ValuePolicy:
         with torch.no_grad():
             v = self.model(rows.reshape(num_env * num_act, *rows.shape[2:]))
         rewards = torch.from_numpy(look.outcome.reward.astype(np.float32))
-        return rewards + v.reshape(num_env, num_act) * self.discount
+        q = rewards + v.reshape(num_env, num_act) * self.discount
+        if self.tie_margin is not None and getattr(self.model, "compiled_inference", False) \
+                and num_act > 1:
+            top2 = torch.topk(q, 2, dim=1).values
+            close = torch.nonzero(top2[:, 0] - top2[:, 1] < self.tie_margin).flatten()
+            if close.numel():
+                self.torch_rechecks += int(close.numel())
+                self.model.compiled_inference = False
+                try:
+                    with torch.no_grad():
+                        v = self.model(rows[close].reshape(-1, *rows.shape[2:]))
+                finally:
+                    self.model.compiled_inference = True
+                q[close] = rewards[close] + v.reshape(-1, num_act) * self.discount
+        return q
 
     def act(self, state: JointState, look: Lookahead | None) -> np.ndarray:
         if look is None:
