@@ -9,13 +9,15 @@ Per method and scenario it prints:
   torch.utils.flop_counter.FlopCounterMode on the autograd path (matrix products only; the
   counter does not see inside nn.LSTM's fused kernel, so LSTM-RL's count is a lower bound);
 - ms per update (forward, loss, backward, Adam) with autograd (the baseline of the ratio) and
-  with the trainer's default path (`--backward auto`; for LM-SARL also bfloat16 products);
+  with the trainer's default path (`--backward auto`; for LM-SARL and ST2 also bfloat16
+  products; for ST2 also autograd with the hashed dropout masks);
 - GFLOP/s achieved by each, against the GEMM rates measured here at the start (float32 sgemm_
   and bfloat16 at one training-shaped product);
 - acting: ms per env-step of the no-gradient forward over 16 envs x 81 candidates, divided by
   16: the model's own forward (for HeR/HoR-DRL that is already the compiled one), and the
-  trainer's faster one ("fast": LM-SARL's and GAT-DRL's compiled forward, ST2 with hashed
-  dropout masks; ST2 acts in train mode, dropout on, as in training);
+  trainer's faster one ("fast": LM-SARL's, GAT-DRL's and ST2's compiled forward; ST2 acts in
+  train mode, dropout on, as in training, and its row also gives torch's layers with the
+  hashed dropout masks);
 - the full run these give: 750,000 (5H2O) or 500,000 (5H) updates plus the authors' mean
   episode length x episodes env-steps (41.3 / 44 steps; benchmarks/train_speed.py measures
   whole episodes, with validation and the environment, and says where the rest goes).
@@ -107,8 +109,9 @@ def measure(method: str, scenario: str, quick: bool) -> dict:
         learner = AutogradUpdate(hashed, 1e-3)
         out["paths"]["hashed dropout"] = best_median_ms(lambda: learner.step(states, targets),
                                                         repeats)
-    if method == "lm-sarl" and HAVE_BF16_GEMM:
-        low = make_update(build_model(method, variant, humans, others), 1e-3, "auto", "bfloat16")
+    if method in ("lm-sarl", "st2") and HAVE_SGEMM and HAVE_BF16_GEMM:
+        low = make_update(build_model(method, variant, humans, others, **options), 1e-3, "auto",
+                          "bfloat16")
         out["paths"]["compiled bfloat16"] = best_median_ms(lambda: low.step(states, targets),
                                                            repeats)
 
@@ -118,10 +121,10 @@ def measure(method: str, scenario: str, quick: bool) -> dict:
     net.train(method == "st2")  # ST2 acts with dropout on in training, as the authors did
     with torch.no_grad():
         out["act_torch"] = best_median_ms(lambda: net(candidates), act_repeats) / 16
-        if use_compiled_inference(net):
-            out["act_compiled"] = best_median_ms(lambda: net(candidates), act_repeats) / 16
-        if method == "st2":
+        if method == "st2":  # torch's layers with the hashed masks
             use_fast_dropout(net)
+            out["act_hashed"] = best_median_ms(lambda: net(candidates), act_repeats) / 16
+        if use_compiled_inference(net):
             out["act_compiled"] = best_median_ms(lambda: net(candidates), act_repeats) / 16
     return out
 
@@ -158,7 +161,9 @@ def main() -> None:
             base = r["paths"]["autograd"]
             for k, (path, ms) in enumerate(r["paths"].items()):
                 acting = (f"{r['act_torch']:5.2f} torch" if k == 0 else
-                          (f"{act:5.2f} fast" if "act_compiled" in r and k == 1 else ""))
+                          (f"{act:5.2f} fast" if "act_compiled" in r and k == 1 else
+                           (f"{r['act_hashed']:5.2f} hashed" if path == "hashed dropout"
+                            else "")))
                 mflop = f"{r['mflop']:7.1f}" if k == 0 else ""
                 print(f"{method if k == 0 else '':16s} {scenario if k == 0 else '':5s} "
                       f"{mflop:>7s} | {path:18s} {ms:7.2f} "

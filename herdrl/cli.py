@@ -160,12 +160,14 @@ def build_parser() -> argparse.ArgumentParser:
                     help="learning step (herdrl/learn/updates.py): for HeR/HoR-DRL 'fused' (one "
                          "compiled call; what 'auto', the default, picks where torch exports "
                          "BLAS sgemm_) or 'kernel' (the same maths as torch ops, bitwise "
-                         "equal); for LM-SARL / LSTM-RL / GAT-DRL 'compiled' (one compiled call, what "
-                         "'auto' picks there); or torch autograd (ST2)")
+                         "equal); for LM-SARL / LSTM-RL / GAT-DRL / ST2 'compiled' (one compiled "
+                         "call, what 'auto' picks there; ST2 under the authors' profile has "
+                         "none); or torch autograd")
     tr.add_argument("--precision", choices=("float32", "bfloat16"), default=None,
                     help="matrix products of the learning step and of acting (default "
                          "float32); bfloat16 (float32 accumulation and master weights, MKL's "
-                         "AMX kernel) exists for LM-SARL only. Evaluation is always float32")
+                         "AMX kernel) exists for LM-SARL and ST2 only. Evaluation is always "
+                         "float32")
     tr.add_argument("--profile", choices=PROFILES, default=None, help="default paper")
     tr.add_argument("--humans-after-goal", choices=HUMANS_AFTER_GOAL_CHOICES, default=None,
                     help=f"default {EnvConfig.humans_after_goal}")

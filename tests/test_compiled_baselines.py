@@ -162,19 +162,20 @@ def test_bad_inputs_are_refused_with_the_reason():
         net.step(torch.zeros(4, 7, 14), torch.zeros(5))
     with pytest.raises(ValueError, match="float32 rows"):
         net.value(torch.zeros(4, 7, 14, dtype=torch.float64))
-    with pytest.raises(ValueError, match="no compiled step for st2"):
-        CompiledValueNet(build_model("st2", "multi", 5, 2))
+    with pytest.raises(ValueError, match="no compiled step for st2 with the authors' uniform"):
+        CompiledValueNet(build_model("st2", "multi", 5, 2))  # authors_attention by default
     with pytest.raises(ValueError, match="no compiled step for st2"):
         make_update(build_model("st2", "multi", 5, 2), 1e-3, "compiled")
 
 
-def test_auto_picks_the_compiled_step_for_the_baselines_but_st2():
+def test_auto_picks_the_compiled_step_for_the_baselines_but_authors_st2():
     for method in METHODS:
         assert isinstance(make_update(build_model(method, "multi", 5, 2), 1e-3, "auto"),
                           CompiledUpdate)
-    for method in ("st2",):
-        assert isinstance(make_update(build_model(method, "multi", 5, 2), 1e-3, "auto"),
-                          AutogradUpdate)
+    paper_st2 = build_model("st2", "multi", 5, 2, authors_attention=False)
+    assert isinstance(make_update(paper_st2, 1e-3, "auto"), CompiledUpdate)
+    assert isinstance(make_update(build_model("st2", "multi", 5, 2), 1e-3, "auto"),
+                      AutogradUpdate)
     assert isinstance(make_update(build_model("lm-sarl", "multi", 5, 2), 1e-3, "autograd"),
                       AutogradUpdate)
 
@@ -201,11 +202,11 @@ def test_compiled_inference_is_opt_in_and_follows_the_weights():
     assert model.mlp1[0].weight.grad is not None
 
 
-@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("method", [*METHODS, "st2"])
 def test_a_training_run_with_the_compiled_step_is_the_same_twice(tmp_path, method):
-    """`auto` takes the compiled step (and, for LM-SARL and GAT-DRL, the compiled forward for
-    acting and TD targets); the same seed gives the same logs and best.pt; another seed does
-    not."""
+    """`auto` takes the compiled step (and, but for LSTM-RL, the compiled forward for acting
+    and TD targets; ST2 in the paper profile, with dropout); the same seed gives the same logs
+    and best.pt; another seed does not."""
     from herdrl.learn.train import TrainConfig, Trainer
     from tests.test_train import TINY, log_rows
 
@@ -254,9 +255,9 @@ def test_bfloat16_products_stay_within_their_stated_bound():
 def test_precision_is_checked_where_it_is_set():
     from herdrl.learn.train import TrainConfig
 
-    with pytest.raises(ValueError, match="exists for LM-SARL's compiled step only"):
+    with pytest.raises(ValueError, match="exists for LM-SARL's and ST2's compiled steps only"):
         TrainConfig(method="her-drl", precision="bfloat16")
-    with pytest.raises(ValueError, match="exists for LM-SARL's compiled step only"):
+    with pytest.raises(ValueError, match="exists for LM-SARL's and ST2's compiled steps only"):
         TrainConfig(method="lm-sarl", precision="bfloat16", backward="autograd")
     with pytest.raises(ValueError, match="precision must be one of"):
         TrainConfig(method="lm-sarl", precision="float16")

@@ -504,8 +504,8 @@ def test_a_crash_while_saving_keeps_the_previous_last_pt(tmp_path, monkeypatch):
     (["--seed", "-1"], "argument --seed: expected an integer >= 0, got '-1'"),
     (["--checkpoint-every", "x"], ("argument --checkpoint-every: expected a positive integer, "
                                   "got 'x'")),
-    (["--precision", "bfloat16"], ("precision 'bfloat16' exists for LM-SARL's compiled step "
-                                   "only, not her-drl")),
+    (["--precision", "bfloat16"], ("precision 'bfloat16' exists for LM-SARL's and ST2's "
+                                   "compiled steps only, not her-drl")),
 ])
 def test_train_rejects_bad_values_before_any_work(tmp_path, capsys, flags, message):
     with pytest.raises(SystemExit) as exc:

@@ -41,7 +41,7 @@ class TrainConfig:
     mask_terminal: bool = True
     backward: str = "auto"  # herdrl.learn.updates: "fused" (else "kernel") for HeR/HoR under "auto"
     # the learning step's (and the trainer's acting) matrix products: "bfloat16" (float32
-    # accumulation and master weights) exists for LM-SARL's compiled step only
+    # accumulation and master weights) exists for LM-SARL's and ST2's compiled steps only
     precision: str = "float32"
     val_workers: int = 1  # validate in a second process (0: in this one); same results
     threads: int = 1
@@ -72,10 +72,11 @@ class TrainConfig:
         if self.precision not in PRECISIONS:
             raise ValueError(f"TrainConfig.precision must be one of {PRECISIONS}, "
                              f"got {self.precision!r}")
-        if self.precision != "float32" and (self.method != "lm-sarl"
+        if self.precision != "float32" and (self.method not in ("lm-sarl", "st2")
                                             or self.backward not in ("auto", "compiled")):
-            raise ValueError(f"precision {self.precision!r} exists for LM-SARL's compiled step "
-                             f"only, not {self.method} with backward {self.backward!r}")
+            raise ValueError(f"precision {self.precision!r} exists for LM-SARL's and ST2's "
+                             f"compiled steps only, not {self.method} with backward "
+                             f"{self.backward!r}")
 
     @property
     def model_options(self) -> dict:

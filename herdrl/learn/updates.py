@@ -4,7 +4,7 @@ Two implementations of the same step, chosen by `make_update(model, lr, backward
 - `AutogradUpdate`: loss.backward(), then torch's fused Adam over the model's parameters.
 - `KernelUpdate` (HeR-DRL / HoR-DRL, i.e. `RelationalValueNet`): the hand-written backward of
   `herdrl.models.relational_kernel`; `FusedUpdate` runs the same as one compiled call.
-- `CompiledUpdate` (LM-SARL, LSTM-RL, GAT-DRL): forward and backward as one compiled call
+- `CompiledUpdate` (LM-SARL, LSTM-RL, GAT-DRL, ST2): forward and backward as one compiled call
   (`herdrl.models.compiled_step`), checked against autograd within 1e-4, not bit for bit. The model's parameters become views into one flat buffer,
   so Adam is one call of the same fused kernel over all of them (Adam is elementwise: the update
   is per-parameter Adam's). tests/test_updates.py checks both against each other.
@@ -121,15 +121,15 @@ class FusedUpdate(KernelUpdate):
 
 
 class CompiledUpdate(_RowsStep):
-    """LM-SARL / LSTM-RL / GAT-DRL: the parameters become views into one flat buffer (in the
+    """LM-SARL / LSTM-RL / GAT-DRL / ST2: the parameters become views into one flat buffer (in the
     model's own order), the compiled step writes the gradients into its .grad, and Adam is one
     fused call over it."""
 
     def __init__(self, model: nn.Module, lr: float, precision: str = "float32"):
         if not compiled_available(model):
             raise ValueError(f"no compiled step for {getattr(model, 'name', type(model).__name__)}"
-                             f" here (it exists for LM-SARL, LSTM-RL and GAT-DRL where torch "
-                             f"exports BLAS sgemm_); use backward='autograd'")
+                             f" here (it exists for LM-SARL, LSTM-RL, GAT-DRL and paper-attention"
+                             f" ST2 where torch exports BLAS sgemm_); use backward='autograd'")
         self.model = model
         self.flat, _ = flatten_parameters(model, model_order(model))
         self.net = CompiledValueNet(model, self.flat, precision)
@@ -149,16 +149,17 @@ class CompiledUpdate(_RowsStep):
 
 def make_update(model: nn.Module, lr: float, backward: str = "auto",
                 precision: str = "float32"):
-    """'fused' or 'kernel' (HeR/HoR only), 'compiled' (LM-SARL, LSTM-RL, GAT-DRL), 'autograd',
-    or 'auto' = the fastest that exists for the model: compiled for LM-SARL / LSTM-RL / GAT-DRL
-    where sgemm_ is exported (`precision` 'bfloat16': LM-SARL's compiled step with bfloat16
-    products, a ValueError elsewhere); for HeR/HoR fused where `fused_available()` (the
-    compiled step trains bit for bit like the kernel in this process: relational_fused's
-    fence, checked once; if not, one logged line says why), else kernel; ST2 autograd.
-    'fused' where the fence failed is a ValueError."""
+    """'fused' or 'kernel' (HeR/HoR only), 'compiled' (LM-SARL, LSTM-RL, GAT-DRL, ST2 with
+    the paper's attention), 'autograd', or 'auto' = the fastest that exists for the model:
+    compiled for those where sgemm_ is exported (`precision` 'bfloat16': LM-SARL's or ST2's
+    compiled step with bfloat16 products, a ValueError elsewhere); for HeR/HoR fused where
+    `fused_available()` (the compiled step trains bit for bit like the kernel in this process:
+    relational_fused's fence, checked once; if not, one logged line says why), else kernel;
+    autograd for ST2 with the authors' uniform attention. 'fused' where the fence failed is a
+    ValueError."""
     if backward not in BACKWARDS:
         raise ValueError(f"unknown backward {backward!r}; expected one of {BACKWARDS}")
-    if precision != "float32":  # bfloat16 products: LM-SARL's compiled step only
+    if precision != "float32":  # bfloat16 products: LM-SARL's and ST2's compiled steps only
         if backward not in ("auto", "compiled"):
             raise ValueError(f"precision {precision!r} needs the compiled step, "
                              f"not backward={backward!r}")

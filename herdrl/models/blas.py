@@ -15,6 +15,7 @@ Buffers are 1-D float32 arrays holding row-major matrices.
 """
 from __future__ import annotations
 
+import math
 import os
 from typing import NamedTuple
 
@@ -48,6 +49,9 @@ HAVE_BF16_GEMM = HAVE_SGEMM and bool(llvm.address_of_symbol("gemm_bf16bf16f32_")
 _sgemm = types.ExternalFunction("sgemm_", types.void(*([types.voidptr] * 13)))
 _NO, _TRANS = 78, 84  # 'N', 'T'
 _bgemm = types.ExternalFunction("gemm_bf16bf16f32_", types.void(*([types.voidptr] * 13)))
+# MKL's vector erf and exp (Fortran interface: n, a, r by pointer; high-accuracy mode, ~1
+# ulp): ~1 ns per element here, against ~10 ns for libm's scalar erff / expf from numba
+HAVE_VML = HAVE_SGEMM and all(llvm.address_of_symbol(f) for f in ("VSERF_", "VSEXP_"))
 
 
 
@@ -152,3 +156,31 @@ def sgemm_agrees_with_torch() -> bool:
             if not np.allclose(c, (a @ b).numpy().ravel(), rtol=1e-5, atol=1e-5):
                 return False
     return True
+
+
+if HAVE_VML:
+    _vserf = types.ExternalFunction("VSERF_", types.void(*([types.voidptr] * 3)))
+    _vsexp = types.ExternalFunction("VSEXP_", types.void(*([types.voidptr] * 3)))
+
+    @njit(cache=True)
+    def erf_(x, out, s):
+        """out = erf(x) (1-D float32 arrays of one length, out may be x); s: a _scratch()."""
+        s.ints[7] = x.size
+        _vserf(s.ints[7:].ctypes, x.ctypes, out.ctypes)
+
+    @njit(cache=True)
+    def vexp_(x, s):
+        """x = exp(x) in place (1-D float32)."""
+        s.ints[7] = x.size
+        _vsexp(s.ints[7:].ctypes, x.ctypes, x.ctypes)
+else:
+    @njit(cache=True)
+    def erf_(x, out, s):
+        """out = erf(x): libm's scalar erf (this torch has no MKL VML)."""
+        for i in range(x.size):
+            out[i] = math.erf(x[i])
+
+    @njit(cache=True)
+    def vexp_(x, s):
+        for i in range(x.size):
+            x[i] = math.exp(x[i])

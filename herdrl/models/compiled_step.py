@@ -1,11 +1,12 @@
-"""The compiled learning step and forward of the baselines (LM-SARL, LSTM-RL, GAT-DRL), behind
-one class.
+"""The compiled learning step and forward of the baselines (LM-SARL, LSTM-RL, GAT-DRL, ST2),
+behind one class.
 
 `CompiledValueNet(model, flat)` binds one model whose parameters are views into the flat
 buffer `flat` (flatten_parameters, in the model's own parameter order); `step` /
 `step_rows` write the gradients of MSE(V(s), y) into flat.grad and return the loss, `value`
 is V without gradients. Each method's maths lives in its own module (lm_sarl_compiled.py,
-lstm_rl_compiled.py, gat_drl_compiled.py); this one checks inputs and dispatches. The paths
+lstm_rl_compiled.py, gat_drl_compiled.py, st2_compiled.py); this one checks inputs and
+dispatches, and for ST2 in training mode draws the dropout seeds from torch's generator. The paths
 are checked against autograd within a tolerance (tests/test_compiled_baselines.py), not bit
 for bit.
 """
@@ -17,7 +18,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from herdrl.models import gat_drl_compiled, lm_sarl_compiled, lstm_rl_compiled
+from herdrl.models import gat_drl_compiled, lm_sarl_compiled, lstm_rl_compiled, st2_compiled
 from herdrl.models.blas import (
     HAVE_BF16_GEMM,
     HAVE_SGEMM,
@@ -27,11 +28,11 @@ from herdrl.models.blas import (
 from herdrl.models.common import check_rows
 
 KERNELS = {"lm-sarl": lm_sarl_compiled, "lstm-rl": lstm_rl_compiled,
-           "gat-drl": gat_drl_compiled}
+           "gat-drl": gat_drl_compiled, "st2": st2_compiled}
 # where the compiled forward beats torch's, for acting (benchmarks/step_speed.py) and for
 # evaluation (benchmarks/eval_speed.py); for LSTM-RL torch's vectorised sigmoid / tanh win
 # (evaluating the released multi-robot LSTM-RL took 60 s per 1000 cases compiled, 51 s torch)
-FASTER_INFERENCE = ("lm-sarl", "gat-drl")
+FASTER_INFERENCE = ("lm-sarl", "gat-drl", "st2")
 # value() runs a large batch (evaluation: 64 environments x 81 actions) in chunks of about this
 # many rows, so that the activations of a chunk stay in the L2 cache (LM-SARL 5H2O, 5184
 # samples: ~2x faster than one call)
@@ -46,8 +47,11 @@ def _blas_agrees() -> bool:
 
 
 def compiled_available(model: nn.Module) -> bool:
-    """True if `model` has a compiled step and this torch build's sgemm_ can serve it."""
-    return getattr(model, "name", None) in KERNELS and _blas_agrees()
+    """True if `model` has a compiled step and this torch build's sgemm_ can serve it (for
+    ST2: with the paper's softmax attention, not the authors' uniform one)."""
+    if getattr(model, "name", None) not in KERNELS or getattr(model, "authors_attention", False):
+        return False
+    return _blas_agrees()
 
 
 def parameter_spans(model: nn.Module) -> dict:
@@ -76,6 +80,9 @@ class CompiledValueNet:
         name = getattr(model, "name", type(model).__name__)
         if name not in KERNELS:
             raise ValueError(f"no compiled step for {name}; it exists for {sorted(KERNELS)}")
+        if getattr(model, "authors_attention", False):
+            raise ValueError("no compiled step for st2 with the authors' uniform attention "
+                             "(authors profile): it exists for the paper's softmax attention")
         if not HAVE_SGEMM:
             raise ValueError(f"the compiled step cannot run: {SGEMM_MISSING}")
         if not _blas_agrees():
@@ -89,12 +96,20 @@ class CompiledValueNet:
             raise ValueError("bfloat16 products need MKL's gemm_bf16bf16f32_, which this torch "
                              "build does not export")
         self.model, self.kernel, self.precision = model, kernel, precision
+        self.frames = getattr(kernel, "FRAMES", 1)  # ST2: (B, 3, N, D) stacks, with dropout
         self.layout = kernel.layout(model, parameter_spans(model), precision)
         self.P = flat.detach().numpy() if flat is not None else None
         self.G = flat.grad.numpy() if flat is not None and flat.grad is not None else None
 
     def _rows(self, states: torch.Tensor) -> np.ndarray:
-        check_rows(states, self.model.input_dim, self.model.name)
+        if self.frames > 1:
+            d = self.model.input_dim
+            if states.dim() != 4 or states.shape[1] != self.frames or states.shape[-1] != d \
+                    or states.shape[2] < 1:
+                raise ValueError(f"{self.model.name} expects frames of shape (B, {self.frames}, "
+                                 f"N, {d}), N >= 1, got {tuple(states.shape)}")
+        else:
+            check_rows(states, self.model.input_dim, self.model.name)
         if states.dtype != torch.float32:
             raise ValueError(f"{self.model.name} (compiled) expects float32 rows, "
                              f"got {states.dtype}")
@@ -110,18 +125,37 @@ class CompiledValueNet:
             raise ValueError(f"targets must be float32 of shape ({x.shape[0]},), got "
                              f"{targets.dtype} {tuple(targets.shape)}")
         y = targets.detach().contiguous().numpy()
+        if self.frames > 1:
+            drop, seeds = self._dropout_seeds()
+            return float(self.kernel.step(x, y, self.P, self.G, *self.layout, drop=drop,
+                                          seeds=seeds))
         return float(self.kernel.step(x, y, self.P, self.G, *self.layout))
 
+    def _dropout_seeds(self) -> tuple[bool, np.ndarray | None]:
+        """ST2 in training mode: its dropout sites' seeds, drawn from torch's generator one by
+        one as fast_dropout draws them in the torch model's forward (so the masks, and what
+        the generator gives next, are the same)."""
+        if not (self.model.training and self.model.embedding_dropout.p > 0):
+            return False, None
+        seeds = [int(torch.randint(0, 2**63 - 1, (1,)).item())
+                 for _ in range(self.kernel.SEEDS)]
+        return True, np.array(seeds, np.uint64)
+
     def step_rows(self, states: torch.Tensor, targets: torch.Tensor, idx: np.ndarray) -> float:
-        """step() on states[idx, 0], targets[idx] of replay storage (C, 1, N, D) and (C,)."""
-        if states.dim() != 4 or states.shape[1] != 1 or targets.shape != states.shape[:1]:
-            raise ValueError(f"replay storage must be (C, 1, N, D) states with (C,) targets, "
-                             f"got {tuple(states.shape)} and {tuple(targets.shape)}")
+        """step() on states[idx, 0] (ST2: states[idx]), targets[idx] of replay storage
+        (C, F, N, D), F = 1 (ST2: 3), and (C,)."""
+        if states.dim() != 4 or states.shape[1] != self.frames \
+                or targets.shape != states.shape[:1]:
+            raise ValueError(f"replay storage must be (C, {self.frames}, N, D) states with (C,) "
+                             f"targets, got {tuple(states.shape)} and {tuple(targets.shape)}")
         idx = np.asarray(idx, dtype=np.int64)
         if idx.ndim != 1 or idx.size == 0 or idx.min() < 0 or idx.max() >= len(states):
             raise ValueError(f"minibatch indices must be a non-empty 1-D array in "
                              f"[0, {len(states)})")
-        x, y = _gather(states.numpy(), targets.numpy(), idx)
+        if self.frames > 1:
+            x, y = np.ascontiguousarray(states.numpy()[idx]), targets.numpy()[idx]
+        else:
+            x, y = _gather(states.numpy(), targets.numpy(), idx)
         return self.step(torch.from_numpy(x), torch.from_numpy(y))
 
     def value(self, states: torch.Tensor, P: np.ndarray | None = None) -> torch.Tensor:
@@ -130,6 +164,10 @@ class CompiledValueNet:
         x = self._rows(states)
         if x.shape[0] == 0:
             return torch.zeros(0)
+        if self.frames > 1:  # chunks itself, with the dropout masks one call would draw
+            drop, seeds = self._dropout_seeds()
+            return torch.from_numpy(self.kernel.value(x, P, *self.layout, drop=drop,
+                                                      seeds=seeds))
         step = max(1, CHUNK_ROWS // max(1, x.shape[1]))
         if x.shape[0] <= step:
             return torch.from_numpy(self.kernel.value(x, P, *self.layout))

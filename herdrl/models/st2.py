@@ -20,7 +20,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from herdrl.models.common import SELF_DIM
+from herdrl.models.common import SELF_DIM, compiled_value
 from herdrl.models.fast_dropout import Dropout, fast_dropout
 
 FRAMES = 3
@@ -121,11 +121,16 @@ class ST2(nn.Module):
         self.temporal = ST2Block(dim, 8, dropout, authors_attention)
         self.head = nn.Sequential(nn.Linear(dim + SELF_DIM, 256), nn.GELU(),
                                   nn.Linear(256, 128), nn.GELU(), nn.Linear(128, 1))
+        # True: V without gradients through the compiled forward (use_compiled_inference)
+        self.compiled_inference = False
 
     def forward(self, frames: torch.Tensor) -> torch.Tensor:
         if frames.dim() != 4 or frames.shape[1] != FRAMES or frames.shape[-1] != self.input_dim:
             raise ValueError(f"st2 expects frames of shape (B, {FRAMES}, N, {self.input_dim}), "
                              f"got {tuple(frames.shape)}")
+        fast = compiled_value(self, frames)
+        if fast is not None:
+            return fast
         b, t, n, d = frames.shape
         robot = frames[:, -1, 0, :SELF_DIM]  # the newest (lookahead) frame's self part
         x = self.embedding_dropout(self.embedding(frames.reshape(b * t, n, d)))

@@ -76,8 +76,8 @@ def load_policy(checkpoint: Path | str, scenario: Scenario | str | None = None,
     """Load `checkpoint` (a herdrl .pt file) as the greedy value policy for `scenario` (None:
     the scenario it was trained on) with the observation `profile` (None: the checkpoint's).
 
-    `compiled` (default): LM-SARL and GAT-DRL compute their values through the compiled
-    float32 forward (herdrl.models.compiled_step, ~2x faster evaluation than torch's layers,
+    `compiled` (default): LM-SARL, GAT-DRL and ST2 in eval mode (the paper profile's softmax
+    attention) compute their values through the compiled float32 forward (herdrl.models.compiled_step, ~2x faster evaluation than torch's layers,
     benchmarks/eval_speed.py; it agrees with torch's to ~1e-5, tests/test_loader.py), and the
     environments whose two best actions are within TIE_MARGIN are recomputed with torch's
     layers, so the choices are torch's (ValuePolicy.tie_margin); False keeps torch's layers.
@@ -119,6 +119,7 @@ def load_policy(checkpoint: Path | str, scenario: Scenario | str | None = None,
     # other model has dropout or batch norm, so the mode matters for ST2 only.
     model.train(method == "st2" and profile == "authors")
     policy = value_policy_for(model, method, variant, profile)
-    if compiled and use_compiled_inference(model, "float32"):
+    # (not under dropout: the authors' ST2 evaluates with torch's own dropout masks)
+    if compiled and not model.training and use_compiled_inference(model, "float32"):
         policy.tie_margin = TIE_MARGIN
     return LoadedPolicy(policy, dict(meta), target, trained, rebuild)

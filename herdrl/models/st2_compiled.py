@@ -1,0 +1,510 @@
+"""ST2's forward and learning step as one compiled call each (the maths of st2.py, paper
+attention: softmax(q k^T / 4) over the tokens of a sequence, 8 heads of 16).
+
+Tokens are rows of (R, 128) buffers. The spatial block sees R = B*3*N tokens in the order
+(b, t, n), sequences of the N agents of one frame; the temporal block the same tokens
+reordered to (b, n, t), sequences of the 3 frames of one agent. Per block (pre-LN):
+    a = LN1(x), [q k v] = a Wqkv^T + b, P = softmax(q k^T / 4) per head, z = drop(P) v,
+    h = x + drop(z Wo^T + bo), u = LN2(h) W1^T + b1, y = h + drop(drop(GELU(u)) W2^T + b2),
+    out = LN3(y).
+Then V = head([mean of the 3N tokens; the newest frame's self part]), head = Linear(134,
+256), GELU, Linear(256, 128), GELU, Linear(128, 1).
+
+Dropout (training mode): the hashed masks of fast_dropout.py, drawn from 9 seeds taken from
+torch's generator in the order the torch model's forward takes them (embedding; then per block
+attention weights, attention output, MLP hidden, MLP output), and indexed by the same flat
+element positions. So this step sees exactly the masks the torch model with
+use_fast_dropout would, and tests/test_compiled_baselines.py checks its loss and gradients
+against autograd's on the same torch seed. Backward: LayerNorm dx = rstd (dxh - mean(dxh) -
+xh mean(dxh xh)); softmax dS = P (dP - sum_j P dP); GELU' = Phi(u) + u phi(u).
+
+GELU's erf and the softmax's exp are MKL's vector functions (blas.erf_, blas.vexp_): libm's
+scalar erff / expf, as numba calls them, would cost more than the matrix products. With `low`
+(precision "bfloat16") the Linear layers' products round their operands to bfloat16 and
+accumulate in float32 (blas.mm); attention's small per-head products, LayerNorm, softmax,
+GELU, dropout and Adam stay float32.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from herdrl.models.blas import _scratch, erf_, vexp_
+from herdrl.models.common import SELF_DIM
+from herdrl.models.compiled_ops import (
+    OUT,
+    add_into,
+    linear,
+    linear_grads,
+    linear_input_grad,
+    mse_grad,
+)
+from herdrl.models.fast_dropout import _GOLDEN, _M1, _M2, _S27, _S30, _S31, _S40
+
+PRECISIONS = ("float32", "bfloat16")
+FRAMES = 3
+HEADS = 8
+SEEDS = 9  # dropout sites per forward: embedding, then 4 per block
+LN_EPS = np.float32(1e-5)
+
+# rows of the Linear table
+EMB, S_QKV, S_OUT, S_FC1, S_FC2, T_QKV, T_OUT, T_FC1, T_FC2, H0, H1, H2 = range(12)
+LINEARS = ["embedding", "spatial.attn.qkv", "spatial.attn.out", "spatial.mlp.fc1",
+           "spatial.mlp.fc2", "temporal.attn.qkv", "temporal.attn.out", "temporal.mlp.fc1",
+           "temporal.mlp.fc2", "head.0", "head.2", "head.4"]
+# rows of the LayerNorm table (weight offset, bias offset)
+NORMS = ["spatial.attn_norm", "spatial.mlp_norm", "spatial.final_norm",
+         "temporal.attn_norm", "temporal.mlp_norm", "temporal.final_norm"]
+
+
+def layout(model, spans: dict, precision: str = "float32") -> tuple:
+    """(lin (12, 4), norms (6, 2), dropout threshold and scale, low) of an ST2 model with
+    paper attention."""
+    if model.authors_attention:
+        raise ValueError("st2's compiled step implements the paper's softmax attention; the "
+                         "authors' uniform attention (authors profile) trains with autograd")
+    lin = np.zeros((len(LINEARS), 4), np.int64)
+    for k, name in enumerate(LINEARS):
+        m = model.get_submodule(name)
+        lin[k] = (spans[f"{name}.weight"][0], spans[f"{name}.bias"][0], m.out_features,
+                  m.in_features)
+    norms = np.array([(spans[f"{n}.weight"][0], spans[f"{n}.bias"][0]) for n in NORMS],
+                     np.int64)
+    p = float(model.embedding_dropout.p)  # every Dropout of the model has the same p
+    threshold, scale = np.uint64(round(p * 2**24)), np.float32(1.0 / (1.0 - p))  # fast_dropout's
+    return lin, norms, threshold, scale, precision == "bfloat16"
+
+
+@njit(cache=True)
+def _mask(x, mask, seed, offset, threshold, scale):
+    """x *= mask in place, mask[i] = scale or 0 from fast_dropout's hash of element offset + i."""
+    zero = np.float32(0.0)
+    for i in range(x.size):
+        z = seed + np.uint64(offset + i) * _GOLDEN
+        z = (z ^ (z >> _S30)) * _M1
+        z = (z ^ (z >> _S27)) * _M2
+        z = z ^ (z >> _S31)
+        m = scale if (z >> _S40) >= threshold else zero
+        mask[i] = m
+        x[i] *= m
+
+
+@njit(cache=True)
+def _mul(a, b):
+    for i in range(a.size):
+        a[i] *= b[i]
+
+
+@njit(cache=True)
+def _layer_norm(P, norm, x, rows, c, y, xh, rstd):
+    """y = LN(x) (rows, c) with weight/bias at norm; keeps x-hat and 1/std for the backward."""
+    g, b = P[norm[0]:norm[0] + c], P[norm[1]:norm[1] + c]
+    inv_c = np.float32(1.0 / c)
+    for r in range(rows):
+        row = x[r * c:(r + 1) * c]
+        mean = np.float32(0.0)
+        for j in range(c):
+            mean += row[j]
+        mean *= inv_c
+        var = np.float32(0.0)
+        for j in range(c):
+            d = row[j] - mean
+            var += d * d
+        s = np.float32(1.0) / np.sqrt(var * inv_c + LN_EPS)
+        rstd[r] = s
+        xr, yr = xh[r * c:(r + 1) * c], y[r * c:(r + 1) * c]
+        for j in range(c):
+            v = (row[j] - mean) * s
+            xr[j] = v
+            yr[j] = v * g[j] + b[j]
+
+
+@njit(cache=True)
+def _layer_norm_backward(P, G, norm, dy, xh, rstd, rows, c, dx, accumulate):
+    """G[weight/bias] += the LN's gradients; dx = (or += if accumulate) d loss / d x."""
+    g = P[norm[0]:norm[0] + c]
+    dg, db = G[norm[0]:norm[0] + c], G[norm[1]:norm[1] + c]
+    inv_c = np.float32(1.0 / c)
+    dxh = np.empty(c, np.float32)
+    for r in range(rows):
+        d, xr = dy[r * c:(r + 1) * c], xh[r * c:(r + 1) * c]
+        m1 = np.float32(0.0)
+        m2 = np.float32(0.0)
+        for j in range(c):
+            dg[j] += d[j] * xr[j]
+            db[j] += d[j]
+            v = d[j] * g[j]
+            dxh[j] = v
+            m1 += v
+            m2 += v * xr[j]
+        m1 *= inv_c
+        m2 *= inv_c
+        s = rstd[r]
+        out = dx[r * c:(r + 1) * c]
+        if accumulate:
+            for j in range(c):
+                out[j] += s * (dxh[j] - m1 - xr[j] * m2)
+        else:
+            for j in range(c):
+                out[j] = s * (dxh[j] - m1 - xr[j] * m2)
+
+
+_SQRT_HALF = np.float32(0.7071067811865476)
+_INV_SQRT_2PI = np.float32(0.3989422804014327)
+
+
+@njit(cache=True)
+def _gelu(u, cdf, pdf, s):
+    """u = GELU(u) = u Phi(u) in place; cdf = Phi(u), pdf = phi(u) for the backward."""
+    n = u.size
+    for i in range(n):
+        pdf[i] = u[i] * _SQRT_HALF
+    erf_(pdf, cdf, s)
+    half = np.float32(0.5)
+    for i in range(n):
+        cdf[i] = half + half * cdf[i]
+        pdf[i] = -half * u[i] * u[i]
+    vexp_(pdf, s)
+    for i in range(n):
+        pdf[i] *= _INV_SQRT_2PI
+        u[i] *= cdf[i]
+
+
+@njit(cache=True)
+def _gelu_backward(d, pre, cdf, pdf):
+    """d *= GELU'(u) = Phi(u) + u phi(u), u = pre (the GELU's input)."""
+    for i in range(d.size):
+        d[i] *= cdf[i] + pre[i] * pdf[i]
+
+
+# Attention reads q, k, v as the 16-float slices of each head in the (tokens, 3C) qkv buffer,
+# so that its inner loops run over zero-based contiguous rows; reassociation lets LLVM
+# vectorise their dot products
+_FAST = {"reassoc", "contract"}
+
+
+@njit(cache=True, fastmath=_FAST)
+def _attention(qkv, seqs, length, c, pw, scratch):
+    """P = softmax(q k^T / sqrt(dh)) per sequence and head into pw ((s, h, i, j) flat, as
+    torch's (S, H, L, L))."""
+    dh = c // HEADS
+    w3 = 3 * c
+    inv = np.float32(1.0 / np.sqrt(dh))
+    for si in range(seqs):
+        for h in range(HEADS):
+            base = (si * HEADS + h) * length * length
+            for i in range(length):
+                q0 = (si * length + i) * w3 + h * dh
+                qi = qkv[q0:q0 + dh]
+                row = pw[base + i * length:base + (i + 1) * length]
+                for j in range(length):
+                    k0 = (si * length + j) * w3 + c + h * dh
+                    kj = qkv[k0:k0 + dh]
+                    acc = np.float32(0.0)
+                    for d in range(dh):
+                        acc += qi[d] * kj[d]
+                    row[j] = acc * inv
+                top = row[0]
+                for j in range(1, length):
+                    top = max(top, row[j])
+                for j in range(length):
+                    row[j] -= top
+    vexp_(pw, scratch)  # all rows at once: MKL's vector exp
+    for r in range(seqs * HEADS * length):
+        row = pw[r * length:(r + 1) * length]
+        total = np.float32(0.0)
+        for j in range(length):
+            total += row[j]
+        inv_total = np.float32(1.0) / total
+        for j in range(length):
+            row[j] *= inv_total
+
+
+@njit(cache=True, fastmath=_FAST)
+def _attend(qkv, seqs, length, c, pk, z):
+    """z (seqs*length, c) = pk v per sequence and head."""
+    dh = c // HEADS
+    w3 = 3 * c
+    z[:] = 0.0
+    for si in range(seqs):
+        for h in range(HEADS):
+            base = (si * HEADS + h) * length * length
+            for i in range(length):
+                z0 = (si * length + i) * c + h * dh
+                zi = z[z0:z0 + dh]
+                for j in range(length):
+                    w = pk[base + i * length + j]
+                    v0 = (si * length + j) * w3 + 2 * c + h * dh
+                    vj = qkv[v0:v0 + dh]
+                    for d in range(dh):
+                        zi[d] += w * vj[d]
+
+
+@njit(cache=True, fastmath=_FAST)
+def _attention_backward(qkv, seqs, length, c, pw, amask, dz, dqkv):
+    """dqkv (seqs*length, 3c) of z = drop(P) v, P = softmax(q k^T / sqrt(dh)), given dz;
+    amask: the weights' dropout mask (size 0: none)."""
+    dh = c // HEADS
+    w3 = 3 * c
+    inv = np.float32(1.0 / np.sqrt(dh))
+    dqkv[:] = 0.0
+    dp = np.empty(length, np.float32)
+    drop = amask.size > 0
+    for si in range(seqs):
+        for h in range(HEADS):
+            base = (si * HEADS + h) * length * length
+            for i in range(length):
+                z0 = (si * length + i) * c + h * dh
+                dzi = dz[z0:z0 + dh]
+                mean = np.float32(0.0)
+                for j in range(length):
+                    m = amask[base + i * length + j] if drop else np.float32(1.0)
+                    p = pw[base + i * length + j]
+                    w = p * m
+                    v0 = (si * length + j) * w3 + 2 * c + h * dh
+                    vj, dvj = qkv[v0:v0 + dh], dqkv[v0:v0 + dh]
+                    acc = np.float32(0.0)
+                    for d in range(dh):
+                        acc += dzi[d] * vj[d]
+                        dvj[d] += w * dzi[d]  # d v_j += drop(P)_ij dz_i
+                    dp[j] = acc * m
+                    mean += p * dp[j]
+                q0 = (si * length + i) * w3 + h * dh
+                qi, dqi = qkv[q0:q0 + dh], dqkv[q0:q0 + dh]
+                for j in range(length):
+                    ds = pw[base + i * length + j] * (dp[j] - mean) * inv
+                    k0 = (si * length + j) * w3 + c + h * dh
+                    kj, dkj = qkv[k0:k0 + dh], dqkv[k0:k0 + dh]
+                    for d in range(dh):
+                        dqi[d] += ds * kj[d]
+                        dkj[d] += ds * qi[d]
+
+
+@njit(cache=True)
+def _block(P, lin, norms, blk, x, seqs, length, drop, seeds, sample0, per_sample_seqs,
+           threshold, scale, low, s):
+    """One transformer block over `seqs` sequences of `length` tokens; returns its output and
+    what the backward needs. sample0: the first sample's index in the whole batch (dropout
+    masks are indexed from there, so that chunks draw what one call would)."""
+    c = lin[EMB, OUT]
+    rows = seqs * length
+    qkv_l, out_l, fc1_l, fc2_l = lin[S_QKV + 4 * blk], lin[S_OUT + 4 * blk], \
+        lin[S_FC1 + 4 * blk], lin[S_FC2 + 4 * blk]
+    hidden = fc1_l[OUT]
+    tok0 = sample0 * per_sample_seqs * length  # first token of this call in the whole batch
+    none = np.empty(0, np.float32)
+    a = np.empty(rows * c, np.float32)
+    a_xh = np.empty(rows * c, np.float32)
+    a_rs = np.empty(rows, np.float32)
+    _layer_norm(P, norms[3 * blk], x, rows, c, a, a_xh, a_rs)
+    qkv = linear(P, qkv_l, a, rows, low, s)
+    pw = np.empty(seqs * HEADS * length * length, np.float32)
+    _attention(qkv, seqs, length, c, pw, s)
+    amask = none
+    pk = pw
+    if drop:
+        pk = pw.copy()
+        amask = np.empty(pw.size, np.float32)
+        _mask(pk, amask, seeds[1 + 4 * blk], sample0 * per_sample_seqs * HEADS * length * length,
+              threshold, scale)
+    z = np.empty(rows * c, np.float32)
+    _attend(qkv, seqs, length, c, pk, z)
+    o = linear(P, out_l, z, rows, low, s)
+    omask = none
+    if drop:
+        omask = np.empty(o.size, np.float32)
+        _mask(o, omask, seeds[2 + 4 * blk], tok0 * c, threshold, scale)
+    add_into(o, x)  # h = x + drop(attention)
+    h = o
+    m = np.empty(rows * c, np.float32)
+    m_xh = np.empty(rows * c, np.float32)
+    m_rs = np.empty(rows, np.float32)
+    _layer_norm(P, norms[3 * blk + 1], h, rows, c, m, m_xh, m_rs)
+    u = linear(P, fc1_l, m, rows, low, s)
+    pre = u.copy()
+    cdf = np.empty(u.size, np.float32)
+    pdf = np.empty(u.size, np.float32)
+    _gelu(u, cdf, pdf, s)
+    gmask = none
+    if drop:
+        gmask = np.empty(u.size, np.float32)
+        _mask(u, gmask, seeds[3 + 4 * blk], tok0 * hidden, threshold, scale)
+    w = linear(P, fc2_l, u, rows, low, s)
+    wmask = none
+    if drop:
+        wmask = np.empty(w.size, np.float32)
+        _mask(w, wmask, seeds[4 + 4 * blk], tok0 * c, threshold, scale)
+    add_into(w, h)  # y = h + drop(mlp)
+    out = np.empty(rows * c, np.float32)
+    y_xh = np.empty(rows * c, np.float32)
+    y_rs = np.empty(rows, np.float32)
+    _layer_norm(P, norms[3 * blk + 2], w, rows, c, out, y_xh, y_rs)
+    return (out, a, a_xh, a_rs, qkv, pw, amask, z, omask, m, m_xh, m_rs, pre, u, cdf, pdf,
+            gmask, wmask, y_xh, y_rs)
+
+
+@njit(cache=True)
+def _block_backward(P, G, lin, norms, blk, cache, dout, seqs, length, low, s):
+    """d loss / d (the block's input) for d loss / d out = dout; adds the block's gradients
+    into G."""
+    (out, a, a_xh, a_rs, qkv, pw, amask, z, omask, m, m_xh, m_rs, pre, g, cdf, pdf, gmask,
+     wmask, y_xh, y_rs) = cache
+    c = lin[EMB, OUT]
+    rows = seqs * length
+    qkv_l, out_l, fc1_l, fc2_l = lin[S_QKV + 4 * blk], lin[S_OUT + 4 * blk], \
+        lin[S_FC1 + 4 * blk], lin[S_FC2 + 4 * blk]
+    dy = np.empty(rows * c, np.float32)
+    _layer_norm_backward(P, G, norms[3 * blk + 2], dout, y_xh, y_rs, rows, c, dy, False)
+    dh = dy.copy()  # the residual y = h + ...
+    if wmask.size:
+        _mul(dy, wmask)
+    linear_grads(G, fc2_l, g, dy, rows, 1.0, low, s)
+    dg = linear_input_grad(P, fc2_l, dy, rows, low, s)
+    if gmask.size:
+        _mul(dg, gmask)
+    _gelu_backward(dg, pre, cdf, pdf)
+    linear_grads(G, fc1_l, m, dg, rows, 1.0, low, s)
+    dm = linear_input_grad(P, fc1_l, dg, rows, low, s)
+    _layer_norm_backward(P, G, norms[3 * blk + 1], dm, m_xh, m_rs, rows, c, dh, True)
+    dx = dh.copy()  # the residual h = x + ...
+    if omask.size:
+        _mul(dh, omask)
+    linear_grads(G, out_l, z, dh, rows, 1.0, low, s)
+    dz = linear_input_grad(P, out_l, dh, rows, low, s)
+    dqkv = np.empty(rows * 3 * c, np.float32)
+    _attention_backward(qkv, seqs, length, c, pw, amask, dz, dqkv)
+    linear_grads(G, qkv_l, a, dqkv, rows, 1.0, low, s)
+    da = linear_input_grad(P, qkv_l, dqkv, rows, low, s)
+    _layer_norm_backward(P, G, norms[3 * blk], da, a_xh, a_rs, rows, c, dx, True)
+    return dx
+
+
+@njit(cache=True)
+def _spatial_to_temporal(x, b, n, c):
+    """(b, t, n) token order -> (b, n, t)."""
+    y = np.empty(x.size, np.float32)
+    for i in range(b):
+        for t in range(FRAMES):
+            for k in range(n):
+                src = ((i * FRAMES + t) * n + k) * c
+                dst = ((i * n + k) * FRAMES + t) * c
+                y[dst:dst + c] = x[src:src + c]
+    return y
+
+
+@njit(cache=True)
+def _temporal_to_spatial(x, b, n, c):
+    y = np.empty(x.size, np.float32)
+    for i in range(b):
+        for t in range(FRAMES):
+            for k in range(n):
+                dst = ((i * FRAMES + t) * n + k) * c
+                src = ((i * n + k) * FRAMES + t) * c
+                y[dst:dst + c] = x[src:src + c]
+    return y
+
+
+@njit(cache=True)
+def _forward(X, P, lin, norms, threshold, scale, low, drop, seeds, sample0, s):
+    b, n = X.shape[0], X.shape[2]
+    c = lin[EMB, OUT]
+    rows = b * FRAMES * n
+    x0 = X.ravel()
+    e = linear(P, lin[EMB], x0, rows, low, s)
+    emask = np.empty(0, np.float32)
+    if drop:
+        emask = np.empty(e.size, np.float32)
+        _mask(e, emask, seeds[0], sample0 * FRAMES * n * c, threshold, scale)
+    sp = _block(P, lin, norms, 0, e, b * FRAMES, n, drop, seeds, sample0, FRAMES, threshold,
+                scale, low, s)
+    xt = _spatial_to_temporal(sp[0], b, n, c)
+    tp = _block(P, lin, norms, 1, xt, b * n, FRAMES, drop, seeds, sample0, n, threshold,
+                scale, low, s)
+    width = c + SELF_DIM
+    zin = np.zeros(b * width, np.float32)
+    inv = np.float32(1.0 / (FRAMES * n))
+    out_t = tp[0]
+    for i in range(b):
+        acc = zin[i * width:i * width + c]
+        for r in range(FRAMES * n):
+            add_into(acc, out_t[(i * FRAMES * n + r) * c:(i * FRAMES * n + r + 1) * c])
+        for j in range(c):
+            acc[j] *= inv
+        for j in range(SELF_DIM):
+            zin[i * width + c + j] = X[i, FRAMES - 1, 0, j]
+    h0 = linear(P, lin[H0], zin, b, low, s)
+    pre0 = h0.copy()
+    cdf0 = np.empty(h0.size, np.float32)
+    pdf0 = np.empty(h0.size, np.float32)
+    _gelu(h0, cdf0, pdf0, s)
+    h1 = linear(P, lin[H1], h0, b, low, s)
+    pre1 = h1.copy()
+    cdf1 = np.empty(h1.size, np.float32)
+    pdf1 = np.empty(h1.size, np.float32)
+    _gelu(h1, cdf1, pdf1, s)
+    v = linear(P, lin[H2], h1, b, low, s)
+    return x0, emask, sp, tp, zin, h0, pre0, cdf0, pdf0, h1, pre1, cdf1, pdf1, v
+
+
+@njit(cache=True)
+def _value(X, P, lin, norms, threshold, scale, low, drop, seeds, chunk):
+    s = _scratch()
+    b = X.shape[0]
+    out = np.empty(b, np.float32)
+    for i in range(0, b, chunk):
+        j = min(b, i + chunk)
+        v = _forward(np.ascontiguousarray(X[i:j]), P, lin, norms, threshold, scale, low, drop,
+                     seeds, i, s)[-1]
+        out[i:j] = v
+    return out
+
+
+def value(X, P, lin, norms, threshold, scale, low, drop=False, seeds=None, chunk=48):
+    """V (B,) of frames X (B, 3, N, D), `chunk` samples per pass (activations stay in cache);
+    drop: training-mode dropout from `seeds` (9 uint64)."""
+    if seeds is None:
+        seeds = np.zeros(SEEDS, np.uint64)
+    return _value(X, P, lin, norms, threshold, scale, low, drop, seeds, chunk)
+
+
+@njit(cache=True)
+def _step(X, y, P, G, lin, norms, threshold, scale, low, drop, seeds):
+    s = _scratch()
+    b, n = X.shape[0], X.shape[2]
+    c = lin[EMB, OUT]
+    (x0, emask, sp, tp, zin, h0, pre0, cdf0, pdf0, h1, pre1, cdf1, pdf1,
+     v) = _forward(X, P, lin, norms, threshold, scale, low, drop, seeds, 0, s)
+    G[:] = 0.0
+    loss, dv = mse_grad(v, y)
+    linear_grads(G, lin[H2], h1, dv, b, 0.0, low, s)
+    d1 = linear_input_grad(P, lin[H2], dv, b, low, s)
+    _gelu_backward(d1, pre1, cdf1, pdf1)
+    linear_grads(G, lin[H1], h0, d1, b, 0.0, low, s)
+    d0 = linear_input_grad(P, lin[H1], d1, b, low, s)
+    _gelu_backward(d0, pre0, cdf0, pdf0)
+    linear_grads(G, lin[H0], zin, d0, b, 0.0, low, s)
+    dz = linear_input_grad(P, lin[H0], d0, b, low, s)
+    width = c + SELF_DIM
+    tokens = FRAMES * n
+    dt = np.empty(b * tokens * c, np.float32)
+    inv = np.float32(1.0 / tokens)
+    for i in range(b):
+        g = dz[i * width:i * width + c]
+        for r in range(tokens):
+            row = dt[(i * tokens + r) * c:(i * tokens + r + 1) * c]
+            for j in range(c):
+                row[j] = g[j] * inv
+    dxt = _block_backward(P, G, lin, norms, 1, tp, dt, b * n, FRAMES, low, s)
+    dsp = _temporal_to_spatial(dxt, b, n, c)
+    de = _block_backward(P, G, lin, norms, 0, sp, dsp, b * FRAMES, n, low, s)
+    if emask.size:
+        _mul(de, emask)
+    linear_grads(G, lin[EMB], x0, de, b * tokens, 0.0, low, s)
+    return loss
+
+
+def step(X, y, P, G, lin, norms, threshold, scale, low, drop=False, seeds=None):
+    """Writes every gradient of MSE(V(X), y) into G (overwritten); returns the loss."""
+    if seeds is None:
+        seeds = np.zeros(SEEDS, np.uint64)
+    return _step(X, y, P, G, lin, norms, threshold, scale, low, drop, seeds)

@@ -1,0 +1,147 @@
+"""ST2's compiled learning step and forward (herdrl/models/st2_compiled.py) against torch
+autograd on the same batch, with the same dropout masks.
+
+In training mode both sides draw their dropout seeds from torch's generator in the same order
+(the torch model with use_fast_dropout, the compiled step through CompiledValueNet), so they
+drop the same elements. Tolerance as for the other baselines (test_compiled_baselines.py):
+loss within 1e-5 relative, every gradient within 1e-4 of autograd's relative to that
+parameter's largest autograd entry (float64 autograd in eval mode, float32 in training mode).
+"""
+from __future__ import annotations
+
+import copy
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from herdrl.learn.updates import CompiledUpdate, make_update
+from herdrl.models import build_model
+from herdrl.models.blas import HAVE_SGEMM, _scratch, erf_, vexp_
+from herdrl.models.compiled_step import CompiledValueNet, parameter_order
+from herdrl.models.fast_dropout import use_fast_dropout
+from herdrl.models.flat_parameters import flatten_parameters
+
+pytestmark = pytest.mark.skipif(not HAVE_SGEMM, reason="this torch build exports no sgemm_")
+
+SCENES = [("single", 5, 0), ("multi", 5, 2), ("multi", 20, 1), ("multi", 5, 0),
+          ("multi", 3, 1), ("single", 1, 0)]
+IDS = [f"{v}-{h}H{o}O" for v, h, o in SCENES]
+
+
+def _pair(variant, humans, others, seed=0):
+    torch.manual_seed(seed)
+    model = build_model("st2", variant, humans, others, authors_attention=False)
+    reference = build_model("st2", variant, humans, others, authors_attention=False)
+    reference.load_state_dict(model.state_dict())
+    use_fast_dropout(reference)
+    flat, spans = flatten_parameters(model, parameter_order(model))
+    return model, reference, flat, spans
+
+
+def _batch(model, n, b=23, seed=1):
+    g = torch.Generator().manual_seed(seed)
+    return torch.randn(b, 3, n, model.input_dim, generator=g), torch.randn(b, generator=g)
+
+
+def _worst(flat, spans, reference):
+    worst = 0.0
+    for name, p in reference.named_parameters():
+        offset, size = spans[name]
+        got = flat.grad[offset:offset + size].double()
+        want = p.grad.reshape(-1).double()
+        worst = max(worst, ((got - want).abs().max() / want.abs().max()).item())
+    return worst
+
+
+@pytest.mark.parametrize("scene", SCENES, ids=IDS)
+def test_eval_mode_loss_and_every_gradient_equal_float64_autograds(scene):
+    variant, humans, others = scene
+    model, reference, flat, spans = _pair(variant, humans, others)
+    model.eval()
+    exact = copy.deepcopy(reference).double().eval()
+    states, targets = _batch(model, humans + others)
+    loss = CompiledValueNet(model, flat).step(states, targets)
+    want = torch.nn.functional.mse_loss(exact(states.double()), targets.double())
+    want.backward()
+    assert abs(loss - want.item()) <= 1e-5 * want.item()
+    assert _worst(flat, spans, exact) <= 1e-4
+
+
+@pytest.mark.parametrize("scene", SCENES, ids=IDS)
+def test_training_mode_drops_what_torch_drops_and_gives_its_gradients(scene):
+    variant, humans, others = scene
+    model, reference, flat, spans = _pair(variant, humans, others)
+    model.train()
+    reference.train()
+    states, targets = _batch(model, humans + others)
+    torch.manual_seed(7)
+    loss = CompiledValueNet(model, flat).step(states, targets)
+    after_compiled = torch.randint(0, 2**62, (1,)).item()
+    torch.manual_seed(7)
+    want = torch.nn.functional.mse_loss(reference(states), targets)
+    after_torch = torch.randint(0, 2**62, (1,)).item()
+    want.backward()
+    assert after_compiled == after_torch  # the same draws from torch's generator
+    assert abs(loss - want.item()) <= 1e-5 * want.item()
+    assert _worst(flat, spans, reference) <= 1e-4
+    torch.manual_seed(8)  # other masks: another loss (dropout really is on)
+    assert CompiledValueNet(model, flat).step(states, targets) != pytest.approx(loss, rel=1e-6)
+
+
+def test_values_in_chunks_draw_the_masks_of_one_call():
+    model, reference, flat, _ = _pair("multi", 5, 2)
+    model.train()
+    reference.train()
+    states, _ = _batch(model, 7, b=130)
+    net = CompiledValueNet(model, flat)
+    torch.manual_seed(3)
+    chunked = net.value(states)  # st2_compiled.value's default chunk is < 130 samples
+    torch.manual_seed(3)
+    with torch.no_grad():
+        want = reference(states)
+    torch.testing.assert_close(chunked, want, rtol=1e-5, atol=1e-5)
+    model.eval()
+    reference.eval()
+    with torch.no_grad():
+        torch.testing.assert_close(net.value(states), reference(states), rtol=1e-5, atol=1e-5)
+
+
+def test_the_trainer_takes_the_compiled_step_for_paper_st2_and_autograd_for_the_authors():
+    paper = build_model("st2", "multi", 5, 2, authors_attention=False)
+    assert isinstance(make_update(paper, 1e-3, "auto"), CompiledUpdate)
+    assert make_update(copy.deepcopy(paper), 1e-3, "auto", "bfloat16").precision == "bfloat16"
+    with pytest.raises(ValueError, match="expects frames of shape"):
+        CompiledValueNet(paper).value(torch.zeros(4, 7, 14))
+
+
+def test_bfloat16_products_stay_within_their_stated_bound():
+    """bfloat16 operands in the Linear layers (float32 elsewhere): the gradient as a whole
+    within 10 % of float32 autograd's in norm, cosine >= 0.99, and really rounded."""
+    model, reference, flat, spans = _pair("multi", 5, 2)
+    model.eval()
+    reference.eval()
+    states, targets = _batch(model, 7, b=100)
+    CompiledValueNet(model, flat, "bfloat16").step(states, targets)
+    torch.nn.functional.mse_loss(reference(states), targets).backward()
+    got = flat.grad.double()
+    want = torch.cat([p.grad.reshape(-1) for p in reference.parameters()]).double()
+    rel = ((got - want).norm() / want.norm()).item()
+    cosine = torch.nn.functional.cosine_similarity(got, want, dim=0).item()
+    assert rel <= 0.10 and cosine >= 0.99, (rel, cosine)
+    assert _worst(flat, spans, reference) > 1e-3  # not the float32 path
+
+
+def test_vector_erf_and_exp_match_libm():
+    x = np.linspace(-9.0, 9.0, 20001, dtype=np.float32)
+    s = _scratch()
+    out = np.empty_like(x)
+    erf_(x, out, s)
+    want = np.array([math.erf(v) for v in x.astype(np.float64)])
+    assert np.abs(out - want).max() <= 2e-7
+    y = np.linspace(-80.0, 10.0, 20001, dtype=np.float32)
+    e = y.copy()
+    vexp_(e, s)
+    want = np.exp(y.astype(np.float64))
+    assert (np.abs(e - want) / want).max() <= 1e-6
