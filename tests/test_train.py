@@ -650,3 +650,20 @@ def test_the_command_line_parses_the_scenario_once(tmp_path, capsys, monkeypatch
     assert code == 0, capsys.readouterr().err
     assert (tmp_path / "run" / "best.pt").is_file()
     assert parsed == ["3h1o"]
+
+
+def test_resume_refuses_a_run_whose_auto_learning_step_has_changed(tmp_path, monkeypatch):
+    """A run started when `--backward auto` picked autograd for ST2 (the code before its
+    compiled step) is not silently continued with another step: the resume says why."""
+    import herdrl.learn.train as train_module
+    from herdrl.learn.updates import AutogradUpdate
+
+    real = train_module.make_update
+    monkeypatch.setattr(train_module, "make_update",
+                        lambda model, lr, backward, precision: AutogradUpdate(model, lr))
+    trainer = Trainer(tiny(method="st2", episodes=2, num_envs=2, val_every=2, val_cases=2,
+                           checkpoint_every=1, val_workers=0), tmp_path, progress=False)
+    trainer.run()
+    monkeypatch.setattr(train_module, "make_update", real)
+    with pytest.raises(ValueError, match="chose another learning step"):
+        Trainer.resume(tmp_path, progress=False)

@@ -325,7 +325,17 @@ class Trainer:
         trainer = cls(saved_config(state.config, **overrides), folder.path, progress)
         trainer.model.load_state_dict(state.model)
         trainer.target.load_state_dict(state.target)
-        trainer.optimizer.load_state_dict(state.optimizer)
+        try:
+            trainer.optimizer.load_state_dict(state.optimizer)
+        except ValueError:  # Adam over other parameter tensors: another learning step
+            saved = len(state.optimizer["param_groups"][0]["params"])
+            raise ValueError(
+                f"{folder.path}: this run's optimizer holds {saved} parameter tensor(s), but "
+                f"its --backward {trainer.cfg.backward} now picks "
+                f"{type(trainer.learner).__name__} "
+                f"({len(trainer.optimizer.param_groups[0]['params'])}) for "
+                f"{trainer.cfg.method}: the code that started the run chose another learning "
+                f"step. Resume it with that code (its git commit is in config.json)") from None
         trainer.buffer.load_state_dict(state.buffer)
         trainer.rng.bit_generator.state = state.numpy_rng
         torch.set_rng_state(state.torch_rng)
