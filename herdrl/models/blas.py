@@ -103,6 +103,13 @@ def gemm_ld(ta, tb, m, n, k, a, lda, b, ldb, c, ldc, beta, s):
 
 
 @njit(cache=True)
+def _keep_alive(x, y):
+    """A use of two local arrays after an external call that reads them through raw pointers
+    (numba releases a local array after its last use, which would otherwise be the .ctypes)."""
+    return x.size + y.size
+
+
+@njit(cache=True)
 def to_bf16(x, rows, cols, ld, out):
     """out (rows * cols uint16, contiguous) = the (rows, cols) block of x with row stride ld,
     rounded to bfloat16 (nearest, ties to even; torch's Tensor.bfloat16())."""
@@ -139,6 +146,7 @@ def mm(ta, tb, m, n, k, a, lda, b, ldb, c, ldc, beta, low, s):
     _bgemm(flags[0:].ctypes, flags[1:].ctypes, ints[0:].ctypes, ints[1:].ctypes,
            ints[2:].ctypes, floats[0:].ctypes, b16.ctypes, ints[3:].ctypes, a16.ctypes,
            ints[4:].ctypes, floats[1:].ctypes, c.ctypes, ints[5:].ctypes)
+    _keep_alive(a16, b16)  # numba frees a local array after its last use: not before the call
 
 
 def sgemm_agrees_with_torch() -> bool:
