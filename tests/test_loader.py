@@ -79,6 +79,24 @@ def test_st2_keeps_dropout_only_under_the_authors_profile(tmp_path):
     assert not load_policy(path, profile="paper").policy.model.training
 
 
+def test_st2_evaluates_through_the_compiled_forward_only_without_dropout(tmp_path):
+    """Paper ST2 (softmax attention, eval mode): the compiled forward, near-ties settled by
+    torch; under the authors' profile (dropout on, as they evaluate) torch's own dropout."""
+    from herdrl.models.compiled_step import compiled_available
+
+    path, model = _save(tmp_path, "st2", "multi", 5, 2, authors_attention=False)
+    if not compiled_available(model):
+        pytest.skip("this torch build's sgemm_ cannot serve the compiled forward")
+    fast = load_policy(path).policy
+    assert fast.model.compiled_inference and fast.tie_margin is not None
+    slow = load_policy(path, compiled=False).policy.model
+    frames = torch.randn(200, 3, 7, 14)
+    with torch.no_grad():
+        torch.testing.assert_close(fast.model(frames), slow(frames), rtol=1e-4, atol=1e-5)
+    dropout = load_policy(path, profile="authors").policy
+    assert dropout.model.training and not dropout.model.compiled_inference
+
+
 def test_unreadable_files_are_not_cannot_run(tmp_path):
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"")
