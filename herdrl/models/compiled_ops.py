@@ -66,6 +66,13 @@ def add_into(a, b):
 
 
 @njit(cache=True)
+def mul_into(a, b):
+    """a *= b (same length)."""
+    for c in range(a.size):
+        a[c] *= b[c]
+
+
+@njit(cache=True)
 def copy_into(a, b):
     for c in range(a.size):
         a[c] = b[c]

@@ -27,17 +27,19 @@ _S30, _S27, _S31, _S40 = np.uint64(30), np.uint64(27), np.uint64(31), np.uint64(
 
 
 @njit(cache=True)
-def _dropout(x, out, mask, seed, threshold, scale):
-    """out = x * mask, mask[i] = scale or 0 (1-D float32 arrays of one length)."""
+def hashed_mask_(x, mask, seed, offset, threshold, scale):
+    """x *= mask in place, mask[i] = scale or 0 as the hash of element offset + i decides
+    (1-D float32 arrays of one length). offset lets a part of a tensor (st2_compiled's chunks)
+    draw the mask the whole tensor would."""
     zero = np.float32(0.0)
     for i in range(x.size):
-        z = seed + np.uint64(i) * _GOLDEN
+        z = seed + np.uint64(offset + i) * _GOLDEN
         z = (z ^ (z >> _S30)) * _M1
         z = (z ^ (z >> _S27)) * _M2
         z = z ^ (z >> _S31)
         m = scale if (z >> _S40) >= threshold else zero
         mask[i] = m
-        out[i] = x[i] * m
+        x[i] *= m
 
 
 class _FastDropout(torch.autograd.Function):
@@ -45,10 +47,10 @@ class _FastDropout(torch.autograd.Function):
     def forward(ctx, x: torch.Tensor, p: float) -> torch.Tensor:
         seed = np.uint64(int(torch.randint(0, 2**63 - 1, (1,)).item()))
         src = x.detach().contiguous()
-        out = torch.empty_like(src)
+        out = src.clone()
         mask = torch.empty_like(src)
-        _dropout(src.numpy().reshape(-1), out.numpy().reshape(-1), mask.numpy().reshape(-1),
-                 seed, np.uint64(round(p * 2**24)), np.float32(1.0 / (1.0 - p)))
+        hashed_mask_(out.numpy().reshape(-1), mask.numpy().reshape(-1), seed, 0,
+                     np.uint64(round(p * 2**24)), np.float32(1.0 / (1.0 - p)))
         ctx.save_for_backward(mask)
         return out
 

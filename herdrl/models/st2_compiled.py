@@ -14,8 +14,9 @@ Dropout (training mode): the hashed masks of fast_dropout.py, drawn from 9 seeds
 torch's generator in the order the torch model's forward takes them (embedding; then per block
 attention weights, attention output, MLP hidden, MLP output), and indexed by the same flat
 element positions. So this step sees exactly the masks the torch model with
-use_fast_dropout would, and tests/test_compiled_baselines.py checks its loss and gradients
-against autograd's on the same torch seed. Backward: LayerNorm dx = rstd (dxh - mean(dxh) -
+use_fast_dropout would (one hash function, fast_dropout.hashed_mask_), and
+tests/test_st2_compiled.py checks its loss and gradients against autograd's on the same torch
+seed. Backward: LayerNorm dx = rstd (dxh - mean(dxh) -
 xh mean(dxh xh)); softmax dS = P (dP - sum_j P dP); GELU' = Phi(u) + u phi(u).
 
 GELU's erf and the softmax's exp are MKL's vector functions (blas.erf_, blas.vexp_): libm's
@@ -38,8 +39,9 @@ from herdrl.models.compiled_ops import (
     linear_grads,
     linear_input_grad,
     mse_grad,
+    mul_into,
 )
-from herdrl.models.fast_dropout import _GOLDEN, _M1, _M2, _S27, _S30, _S31, _S40
+from herdrl.models.fast_dropout import hashed_mask_
 
 PRECISIONS = ("float32", "bfloat16")
 FRAMES = 3
@@ -73,26 +75,6 @@ def layout(model, spans: dict, precision: str = "float32") -> tuple:
     p = float(model.embedding_dropout.p)  # every Dropout of the model has the same p
     threshold, scale = np.uint64(round(p * 2**24)), np.float32(1.0 / (1.0 - p))  # fast_dropout's
     return lin, norms, threshold, scale, precision == "bfloat16"
-
-
-@njit(cache=True)
-def _mask(x, mask, seed, offset, threshold, scale):
-    """x *= mask in place, mask[i] = scale or 0 from fast_dropout's hash of element offset + i."""
-    zero = np.float32(0.0)
-    for i in range(x.size):
-        z = seed + np.uint64(offset + i) * _GOLDEN
-        z = (z ^ (z >> _S30)) * _M1
-        z = (z ^ (z >> _S27)) * _M2
-        z = z ^ (z >> _S31)
-        m = scale if (z >> _S40) >= threshold else zero
-        mask[i] = m
-        x[i] *= m
-
-
-@njit(cache=True)
-def _mul(a, b):
-    for i in range(a.size):
-        a[i] *= b[i]
 
 
 @njit(cache=True)
@@ -305,15 +287,15 @@ def _block(P, lin, norms, blk, x, seqs, length, drop, seeds, sample0, per_sample
     if drop:
         pk = pw.copy()
         amask = np.empty(pw.size, np.float32)
-        _mask(pk, amask, seeds[1 + 4 * blk], sample0 * per_sample_seqs * HEADS * length * length,
-              threshold, scale)
+        hashed_mask_(pk, amask, seeds[1 + 4 * blk],
+                     sample0 * per_sample_seqs * HEADS * length * length, threshold, scale)
     z = np.empty(rows * c, np.float32)
     _attend(qkv, seqs, length, c, pk, z)
     o = linear(P, out_l, z, rows, low, s)
     omask = none
     if drop:
         omask = np.empty(o.size, np.float32)
-        _mask(o, omask, seeds[2 + 4 * blk], tok0 * c, threshold, scale)
+        hashed_mask_(o, omask, seeds[2 + 4 * blk], tok0 * c, threshold, scale)
     add_into(o, x)  # h = x + drop(attention)
     h = o
     m = np.empty(rows * c, np.float32)
@@ -328,12 +310,12 @@ def _block(P, lin, norms, blk, x, seqs, length, drop, seeds, sample0, per_sample
     gmask = none
     if drop:
         gmask = np.empty(u.size, np.float32)
-        _mask(u, gmask, seeds[3 + 4 * blk], tok0 * hidden, threshold, scale)
+        hashed_mask_(u, gmask, seeds[3 + 4 * blk], tok0 * hidden, threshold, scale)
     w = linear(P, fc2_l, u, rows, low, s)
     wmask = none
     if drop:
         wmask = np.empty(w.size, np.float32)
-        _mask(w, wmask, seeds[4 + 4 * blk], tok0 * c, threshold, scale)
+        hashed_mask_(w, wmask, seeds[4 + 4 * blk], tok0 * c, threshold, scale)
     add_into(w, h)  # y = h + drop(mlp)
     out = np.empty(rows * c, np.float32)
     y_xh = np.empty(rows * c, np.float32)
@@ -347,7 +329,7 @@ def _block(P, lin, norms, blk, x, seqs, length, drop, seeds, sample0, per_sample
 def _block_backward(P, G, lin, norms, blk, cache, dout, seqs, length, low, s):
     """d loss / d (the block's input) for d loss / d out = dout; adds the block's gradients
     into G."""
-    (out, a, a_xh, a_rs, qkv, pw, amask, z, omask, m, m_xh, m_rs, pre, g, cdf, pdf, gmask,
+    (_out, a, a_xh, a_rs, qkv, pw, amask, z, omask, m, m_xh, m_rs, pre, g, cdf, pdf, gmask,
      wmask, y_xh, y_rs) = cache
     c = lin[EMB, OUT]
     rows = seqs * length
@@ -357,18 +339,18 @@ def _block_backward(P, G, lin, norms, blk, cache, dout, seqs, length, low, s):
     _layer_norm_backward(P, G, norms[3 * blk + 2], dout, y_xh, y_rs, rows, c, dy, False)
     dh = dy.copy()  # the residual y = h + ...
     if wmask.size:
-        _mul(dy, wmask)
+        mul_into(dy, wmask)
     linear_grads(G, fc2_l, g, dy, rows, 1.0, low, s)
     dg = linear_input_grad(P, fc2_l, dy, rows, low, s)
     if gmask.size:
-        _mul(dg, gmask)
+        mul_into(dg, gmask)
     _gelu_backward(dg, pre, cdf, pdf)
     linear_grads(G, fc1_l, m, dg, rows, 1.0, low, s)
     dm = linear_input_grad(P, fc1_l, dg, rows, low, s)
     _layer_norm_backward(P, G, norms[3 * blk + 1], dm, m_xh, m_rs, rows, c, dh, True)
     dx = dh.copy()  # the residual h = x + ...
     if omask.size:
-        _mul(dh, omask)
+        mul_into(dh, omask)
     linear_grads(G, out_l, z, dh, rows, 1.0, low, s)
     dz = linear_input_grad(P, out_l, dh, rows, low, s)
     dqkv = np.empty(rows * 3 * c, np.float32)
@@ -414,7 +396,7 @@ def _forward(X, P, lin, norms, threshold, scale, low, drop, seeds, sample0, s):
     emask = np.empty(0, np.float32)
     if drop:
         emask = np.empty(e.size, np.float32)
-        _mask(e, emask, seeds[0], sample0 * FRAMES * n * c, threshold, scale)
+        hashed_mask_(e, emask, seeds[0], sample0 * FRAMES * n * c, threshold, scale)
     sp = _block(P, lin, norms, 0, e, b * FRAMES, n, drop, seeds, sample0, FRAMES, threshold,
                 scale, low, s)
     xt = _spatial_to_temporal(sp[0], b, n, c)
@@ -498,7 +480,7 @@ def _step(X, y, P, G, lin, norms, threshold, scale, low, drop, seeds):
     dsp = _temporal_to_spatial(dxt, b, n, c)
     de = _block_backward(P, G, lin, norms, 0, sp, dsp, b * FRAMES, n, low, s)
     if emask.size:
-        _mul(de, emask)
+        mul_into(de, emask)
     linear_grads(G, lin[EMB], x0, de, b * tokens, 0.0, low, s)
     return loss
 
