@@ -11,6 +11,10 @@ humans-after-goal settings (through the results cache: computed once, then read)
 the curves and the test results side by side and the float32 - bfloat16 difference against
 the spread over the float32 seeds given (--other-seeds; default: the campaign's other seeds of
 the same method that exist). The plot overlays the validation success rates.
+
+The bfloat16 run is not a campaign checkpoint (the registry does not index it), so the cache
+entries this writes for it must not be committed (tests/test_results_cache.py); its figures
+are in docs/speed.md.
 """
 from __future__ import annotations
 
