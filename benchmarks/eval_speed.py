@@ -8,7 +8,9 @@ data/checkpoints/authors/), after a one-case warm-up, runs the first `--cases` t
 scenario (5H / 5H2O) and profile, 64 environments at a time, as `herdrl evaluate` does, and
 prints the wall time scaled to 1000 cases (the first cases are a fair sample: case lengths do
 not trend with the case id). ST2 under the authors' profile keeps dropout on, as they
-evaluate; its time is the one the ST2 target of the speed issue speaks of.
+evaluate; its time is the one the ST2 target of the speed issue speaks of. Its torch row draws
+torch's own dropout masks, its compiled row (evaluation's default) fast_dropout's hashed
+masks: the same dropout with other random draws, so the two rows' outcomes differ by chance.
 
 For LM-SARL and GAT-DRL it times both forwards side by side: torch's layers
 (load_policy(..., compiled=False)) and evaluation's default, the compiled float32 forward with
@@ -61,7 +63,8 @@ def main() -> None:
         forwards = ["torch", "compiled"] if method in FASTER_INFERENCE else ["torch"]
         outcomes = {}
         for forward in forwards:
-            policy = load_policy(path, scenario, compiled=(forward == "compiled")).policy
+            loaded = load_policy(path, scenario, compiled=(forward == "compiled"))
+            policy = loaded.policy
             run_episodes(policy, scenario, range(1), phase="test", num_envs=1,
                          config=EnvConfig(), progress=False)  # warm-up: compilation, first calls
             policy.torch_rechecks = 0
@@ -72,7 +75,13 @@ def main() -> None:
             wall = time.perf_counter() - start
             outcomes[forward] = [(r.status, r.steps, r.total_reward) for r in records]
             note = ""
-            if forward == "compiled":
+            if forward == "compiled" and loaded.dropout_masks:  # the authors' ST2
+                note = (f"dropout masks {loaded.dropout_masks} (torch's row: torch's masks): "
+                        f"other draws, so other outcomes; SR "
+                        f"{sum(o[0] == 'success' for o in outcomes['torch']) / cases:.2f} "
+                        f"torch, {sum(o[0] == 'success' for o in outcomes['compiled']) / cases:.2f}"
+                        f" here")
+            elif forward == "compiled":
                 same = outcomes["compiled"] == outcomes["torch"]
                 steps = sum(r.steps for r in records)
                 note = (f"same outcomes as torch's: {'yes' if same else 'NO'}; "

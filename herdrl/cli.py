@@ -371,7 +371,8 @@ def _make_policy(args, cfg):
     return policy, {"checkpoint": str(args.checkpoint), "method": meta["method"],
                     "variant": meta["variant"], "profile": policy.spec.profile,
                     "checkpoint_source": meta.get("source"), "torch_seed": args.torch_seed,
-                    "trained_on": str(loaded.trained_on), "rebuilt_for": loaded.rebuilt_for}
+                    "dropout_masks": loaded.dropout_masks, "trained_on": str(loaded.trained_on),
+                    "rebuilt_for": loaded.rebuilt_for}
 
 
 def cmd_import_authors(args) -> int:

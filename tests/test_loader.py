@@ -81,20 +81,52 @@ def test_st2_keeps_dropout_only_under_the_authors_profile(tmp_path):
 
 def test_st2_evaluates_through_the_compiled_forward_only_without_dropout(tmp_path):
     """Paper ST2 (softmax attention, eval mode): the compiled forward, near-ties settled by
-    torch; under the authors' profile (dropout on, as they evaluate) torch's own dropout."""
+    torch."""
     from herdrl.models.compiled_step import compiled_available
 
     path, model = _save(tmp_path, "st2", "multi", 5, 2, authors_attention=False)
     if not compiled_available(model):
         pytest.skip("this torch build's sgemm_ cannot serve the compiled forward")
-    fast = load_policy(path).policy
+    loaded = load_policy(path)
+    fast = loaded.policy
     assert fast.model.compiled_inference and fast.tie_margin is not None
+    assert loaded.dropout_masks is None
     slow = load_policy(path, compiled=False).policy.model
     frames = torch.randn(200, 3, 7, 14)
     with torch.no_grad():
         torch.testing.assert_close(fast.model(frames), slow(frames), rtol=1e-4, atol=1e-5)
-    dropout = load_policy(path, profile="authors").policy
-    assert dropout.model.training and not dropout.model.compiled_inference
+
+
+def test_the_authors_st2_draws_hashed_dropout_masks_through_the_compiled_forward(tmp_path):
+    """The authors' ST2 (uniform attention, dropout on at test time): by default the compiled
+    forward with fast_dropout's masks, seeded from torch's generator (the values torch's
+    layers give with those masks; no near-tie settling, the draw decides); compiled=False
+    keeps torch's layers and torch's own masks."""
+    from herdrl.models.compiled_step import compiled_available
+    from herdrl.models.fast_dropout import use_fast_dropout
+
+    path, model = _save(tmp_path, "st2", "multi", 5, 2, profile="authors")
+    if not compiled_available(model):
+        pytest.skip("this torch build's sgemm_ cannot serve the compiled forward")
+    loaded = load_policy(path)
+    fast = loaded.policy
+    assert loaded.dropout_masks == "hashed" and fast.tie_margin is None
+    assert fast.model.training and fast.model.compiled_inference
+    torch_masks = load_policy(path, compiled=False)
+    assert torch_masks.dropout_masks == "torch"
+    assert torch_masks.policy.model.training and not torch_masks.policy.model.compiled_inference
+    slow = torch_masks.policy.model
+    use_fast_dropout(slow)  # torch's layers with the hashed masks
+    frames = torch.randn(200, 3, 7, 14)
+    with torch.no_grad():
+        torch.manual_seed(5)
+        got = fast.model(frames)
+        torch.manual_seed(5)
+        want = slow(frames)
+        torch.manual_seed(6)
+        other = fast.model(frames)
+    torch.testing.assert_close(got, want, rtol=1e-4, atol=1e-5)
+    assert (got - other).abs().max() > 1e-3  # the masks follow torch's generator
 
 
 def test_unreadable_files_are_not_cannot_run(tmp_path):

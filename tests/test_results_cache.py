@@ -82,6 +82,29 @@ def test_compute_then_cache_then_subset(dirs):
         rc.lookup(cached, EvalSettings.of("5H2O", cases=10))  # not cached, no file here
 
 
+def test_the_authors_st2_is_cached_under_its_dropout_masks(dirs, tmp_path):
+    """ST2 under the authors' profile (dropout at test time) is evaluated with hashed masks:
+    its entry's key and JSON say so, the torch seed decides the draws (a second lookup with the
+    same seed is served from the entry, a computation with another seed is another entry), and
+    an entry made with torch's masks (dropout None) is not what a lookup takes."""
+    torch.manual_seed(4)
+    path = save_checkpoint(tmp_path / "st2.pt", build_model("st2", "single", 5, 0),
+                           {"profile": "authors", "source": "test"})
+    settings = EvalSettings.of("5H", cases=2)
+    first = rc.lookup(path, settings, num_envs=2)
+    assert first.origin == "computed" and first.key.dropout == "hashed"
+    assert first.path.name.endswith("_seed0_envs2_hashed.csv")
+    assert first.meta["dropout_masks"] == "hashed"
+    again = rc.lookup(path, settings, num_envs=2)
+    assert again.origin == "cache" and again.records == first.records
+    other = rc.lookup(path, settings, num_envs=2, torch_seed=1)
+    assert other.origin == "computed" and other.path != first.path
+    torch_key = rc.CacheKey.of(first.key.checkpoint, settings, "authors", torch_seed=0,
+                               num_envs=2)
+    assert torch_key.dropout is None and torch_key != first.key
+    assert rc._find_entry(rc.read_dirs(), torch_key) is None
+
+
 def test_missing_checkpoint_names_the_command(dirs):
     _, runs = dirs
     ref = CheckpointRef("lm-sarl", "single", "ours", runs / "5H" / "lm-sarl" / "seed0" / "best.pt",

@@ -52,10 +52,13 @@ def test_the_cache_key_of_settings_has_the_stored_form():
     assert asdict(key) == {"checkpoint": "0123456789abcdef", "scenario": "5H2O",
                            "profile": "paper", "backend": "numba", "humans_after_goal": "stop",
                            "phase": "test", "first": 5, "cases": 10, "torch_seed": None,
-                           "num_envs": None}
+                           "num_envs": None, "dropout": None}
     assert key.stem == "0123456789abcdef_5H2O_paper_numba_stop_test5-14"
     seeded = rc.CacheKey.of("0123456789abcdef", s, "authors", torch_seed=0, num_envs=100)
     assert seeded.stem.endswith("_test5-14_seed0_envs100")
+    hashed = rc.CacheKey.of("0123456789abcdef", s, "authors", torch_seed=0, num_envs=100,
+                            dropout="hashed")
+    assert hashed.stem.endswith("_test5-14_seed0_envs100_hashed") and hashed != seeded
 
 
 def test_lookup_takes_settings_not_a_scenario_string(tmp_path):

@@ -30,10 +30,14 @@ SCENES = [("single", 5, 0), ("multi", 5, 2), ("multi", 20, 1), ("multi", 5, 0),
 IDS = [f"{v}-{h}H{o}O" for v, h, o in SCENES]
 
 
-def _pair(variant, humans, others, seed=0):
+ATTENTIONS = [False, True]  # the paper's softmax attention, the authors' uniform one
+ATTENTION_IDS = ["paper-attention", "authors-attention"]
+
+
+def _pair(variant, humans, others, seed=0, authors=False):
     torch.manual_seed(seed)
-    model = build_model("st2", variant, humans, others, authors_attention=False)
-    reference = build_model("st2", variant, humans, others, authors_attention=False)
+    model = build_model("st2", variant, humans, others, authors_attention=authors)
+    reference = build_model("st2", variant, humans, others, authors_attention=authors)
     reference.load_state_dict(model.state_dict())
     use_fast_dropout(reference)
     flat, spans = flatten_parameters(model, parameter_order(model))
@@ -55,10 +59,11 @@ def _worst(flat, spans, reference):
     return worst
 
 
+@pytest.mark.parametrize("authors", ATTENTIONS, ids=ATTENTION_IDS)
 @pytest.mark.parametrize("scene", SCENES, ids=IDS)
-def test_eval_mode_loss_and_every_gradient_equal_float64_autograds(scene):
+def test_eval_mode_loss_and_every_gradient_equal_float64_autograds(scene, authors):
     variant, humans, others = scene
-    model, reference, flat, spans = _pair(variant, humans, others)
+    model, reference, flat, spans = _pair(variant, humans, others, authors=authors)
     model.eval()
     exact = copy.deepcopy(reference).double().eval()
     states, targets = _batch(model, humans + others)
@@ -69,10 +74,11 @@ def test_eval_mode_loss_and_every_gradient_equal_float64_autograds(scene):
     assert _worst(flat, spans, exact) <= 1e-4
 
 
+@pytest.mark.parametrize("authors", ATTENTIONS, ids=ATTENTION_IDS)
 @pytest.mark.parametrize("scene", SCENES, ids=IDS)
-def test_training_mode_drops_what_torch_drops_and_gives_its_gradients(scene):
+def test_training_mode_drops_what_torch_drops_and_gives_its_gradients(scene, authors):
     variant, humans, others = scene
-    model, reference, flat, spans = _pair(variant, humans, others)
+    model, reference, flat, spans = _pair(variant, humans, others, authors=authors)
     model.train()
     reference.train()
     states, targets = _batch(model, humans + others)
@@ -90,8 +96,9 @@ def test_training_mode_drops_what_torch_drops_and_gives_its_gradients(scene):
     assert CompiledValueNet(model, flat).step(states, targets) != pytest.approx(loss, rel=1e-6)
 
 
-def test_values_in_chunks_draw_the_masks_of_one_call():
-    model, reference, flat, _ = _pair("multi", 5, 2)
+@pytest.mark.parametrize("authors", ATTENTIONS, ids=ATTENTION_IDS)
+def test_values_in_chunks_draw_the_masks_of_one_call(authors):
+    model, reference, flat, _ = _pair("multi", 5, 2, authors=authors)
     model.train()
     reference.train()
     states, _ = _batch(model, 7, b=130)
@@ -108,9 +115,11 @@ def test_values_in_chunks_draw_the_masks_of_one_call():
         torch.testing.assert_close(net.value(states), reference(states), rtol=1e-5, atol=1e-5)
 
 
-def test_the_trainer_takes_the_compiled_step_for_paper_st2_and_autograd_for_the_authors():
+def test_the_trainer_takes_the_compiled_step_for_either_attention():
     paper = build_model("st2", "multi", 5, 2, authors_attention=False)
     assert isinstance(make_update(paper, 1e-3, "auto"), CompiledUpdate)
+    authors = build_model("st2", "multi", 5, 2, authors_attention=True)
+    assert isinstance(make_update(authors, 1e-3, "auto"), CompiledUpdate)
     assert make_update(copy.deepcopy(paper), 1e-3, "auto", "bfloat16").precision == "bfloat16"
     with pytest.raises(ValueError, match="expects frames of shape"):
         CompiledValueNet(paper).value(torch.zeros(4, 7, 14))

@@ -111,6 +111,13 @@ def stochastic(method: str, profile: str) -> bool:
     return method == "st2" and profile == "authors"
 
 
+# the dropout masks a stochastic policy is evaluated with here: load_policy's default
+# (herdrl.policies.loader), fast_dropout's hashed masks through the compiled forward. Entries
+# made before it (torch's Bernoulli masks) have dropout None in their key and stay readable
+# under that key; they are not what a lookup asks for.
+STOCHASTIC_MASKS = "hashed"
+
+
 @dataclass(frozen=True)
 class CacheKey:
     checkpoint: str  # 16 hex digits
@@ -123,16 +130,18 @@ class CacheKey:
     cases: int
     torch_seed: int | None = None  # stochastic policies only
     num_envs: int | None = None  # stochastic policies only
+    dropout: str | None = None  # stochastic policies: "hashed" masks; None: torch's masks
 
     @classmethod
     def of(cls, checkpoint: str, settings: EvalSettings, profile: str, *,
-           torch_seed: int | None = None, num_envs: int | None = None) -> CacheKey:
-        """The key of `settings` for a checkpoint hash and profile (torch seed and number of
-        environments: stochastic policies only). The stored form (asdict, the stem) keeps the
-        scenario as its string."""
+           torch_seed: int | None = None, num_envs: int | None = None,
+           dropout: str | None = None) -> CacheKey:
+        """The key of `settings` for a checkpoint hash and profile (torch seed, number of
+        environments and dropout masks: stochastic policies only). The stored form (asdict,
+        the stem) keeps the scenario as its string."""
         return cls(checkpoint, str(settings.scenario), profile, settings.backend,
                    settings.humans_after_goal, settings.phase, settings.first, settings.cases,
-                   torch_seed, num_envs)
+                   torch_seed, num_envs, dropout)
 
     @property
     def stem(self) -> str:
@@ -141,6 +150,8 @@ class CacheKey:
                 f"{self.humans_after_goal}_{self.phase}{self.first}-{last}")
         if self.torch_seed is not None:
             stem += f"_seed{self.torch_seed}_envs{self.num_envs}"
+        if self.dropout is not None:
+            stem += f"_{self.dropout}"
         return stem
 
     def covers(self, other: CacheKey) -> bool:
@@ -371,6 +382,10 @@ def _compute(path: Path, key: CacheKey, settings: EvalSettings, directory: Path,
     torch.manual_seed(torch_seed)
     loaded = load_policy(path, settings.scenario, key.profile)
     policy, meta = loaded.policy, loaded.meta
+    masks = key.dropout or ("torch" if key.torch_seed is not None else None)
+    if loaded.dropout_masks != masks:
+        raise RuntimeError(f"{key.stem}: the key asks for dropout masks {masks!r}, the loaded "
+                           f"policy draws {loaded.dropout_masks!r}")
     cfg = settings.config()
     generate_case(settings.scenario, case_seed(settings.phase, settings.first), cfg)
     start = time.perf_counter()
@@ -385,8 +400,8 @@ def _compute(path: Path, key: CacheKey, settings: EvalSettings, directory: Path,
             "checkpoint_sha256_16": key.checkpoint, "checkpoint_index_key": ikey,
             "method": meta["method"], "variant": meta["variant"], "profile": key.profile,
             "checkpoint_source": scrub(meta.get("source")), "torch_seed": torch_seed,
-            "num_envs": num_envs, "trained_on": trained, "rebuilt_for": loaded.rebuilt_for,
-            "wall_time_s": seconds,
+            "num_envs": num_envs, "dropout_masks": loaded.dropout_masks, "trained_on": trained,
+            "rebuilt_for": loaded.rebuilt_for, "wall_time_s": seconds,
             "evaluated_at": datetime.now(UTC).isoformat(timespec="seconds"),
             "cache_key": asdict(key)}
     csv_path = directory / f"{key.stem}.csv"
@@ -436,8 +451,8 @@ def lookup(checkpoint, settings: EvalSettings, *, profile: str | None = None,
     path, ikey, sha, meta = _resolve(checkpoint)
     profile = profile or meta.get("profile", "paper")
     scenario = str(settings.scenario)
-    extra = ({"torch_seed": int(torch_seed), "num_envs": int(num_envs)}
-             if stochastic(meta["method"], profile) else {})
+    extra = ({"torch_seed": int(torch_seed), "num_envs": int(num_envs),
+              "dropout": STOCHASTIC_MASKS} if stochastic(meta["method"], profile) else {})
     key = CacheKey.of(sha, settings, profile, **extra)
     first, cases = settings.first, settings.cases
     directory = cache_dir()
@@ -493,7 +508,10 @@ def adopt_result(csv_path, checkpoint, *, cases: int, first: int = 0, phase: str
     if source.get("method", meta["method"]) != meta["method"]:
         raise ValueError(f"{csv_path} is a {source['method']} result, {path} a {meta['method']}")
     profile = source.get("profile") or meta["profile"]
-    extra = ({"torch_seed": int(torch_seed), "num_envs": int(num_envs)}
+    # the masks the source was made with (files written before dropout_masks existed: torch's)
+    masks = source.get("dropout_masks", "torch")
+    extra = ({"torch_seed": int(torch_seed), "num_envs": int(num_envs),
+              "dropout": None if masks == "torch" else masks}
              if stochastic(meta["method"], profile) else {})
     settings = EvalSettings.of(source["scenario"], humans_after_goal=source["humans_after_goal"],
                                backend=source["backend"], phase=phase, first=first, cases=cases)

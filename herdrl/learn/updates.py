@@ -149,14 +149,13 @@ class CompiledUpdate(_RowsStep):
 
 def make_update(model: nn.Module, lr: float, backward: str = "auto",
                 precision: str = "float32"):
-    """'fused' or 'kernel' (HeR/HoR only), 'compiled' (LM-SARL, LSTM-RL, GAT-DRL, ST2 with
-    the paper's attention), 'autograd', or 'auto' = the fastest that exists for the model:
+    """'fused' or 'kernel' (HeR/HoR only), 'compiled' (LM-SARL, LSTM-RL, GAT-DRL, ST2),
+    'autograd', or 'auto' = the fastest that exists for the model:
     compiled for those where sgemm_ is exported (`precision` 'bfloat16': LM-SARL's or ST2's
     compiled step with bfloat16 products, a ValueError elsewhere); for HeR/HoR fused where
     `fused_available()` (the compiled step trains bit for bit like the kernel in this process:
-    relational_fused's fence, checked once; if not, one logged line says why), else kernel;
-    autograd for ST2 with the authors' uniform attention. 'fused' where the fence failed is a
-    ValueError."""
+    relational_fused's fence, checked once; if not, one logged line says why), else kernel.
+    'fused' where the fence failed is a ValueError."""
     if backward not in BACKWARDS:
         raise ValueError(f"unknown backward {backward!r}; expected one of {BACKWARDS}")
     if precision != "float32":  # bfloat16 products: LM-SARL's and ST2's compiled steps only

@@ -47,9 +47,8 @@ def _blas_agrees() -> bool:
 
 
 def compiled_available(model: nn.Module) -> bool:
-    """True if `model` has a compiled step and this torch build's sgemm_ can serve it (for
-    ST2: with the paper's softmax attention, not the authors' uniform one)."""
-    if getattr(model, "name", None) not in KERNELS or getattr(model, "authors_attention", False):
+    """True if `model` has a compiled step and this torch build's sgemm_ can serve it."""
+    if getattr(model, "name", None) not in KERNELS:
         return False
     return _blas_agrees()
 
@@ -80,9 +79,6 @@ class CompiledValueNet:
         name = getattr(model, "name", type(model).__name__)
         if name not in KERNELS:
             raise ValueError(f"no compiled step for {name}; it exists for {sorted(KERNELS)}")
-        if getattr(model, "authors_attention", False):
-            raise ValueError("no compiled step for st2 with the authors' uniform attention "
-                             "(authors profile): it exists for the paper's softmax attention")
         if not HAVE_SGEMM:
             raise ValueError(f"the compiled step cannot run: {SGEMM_MISSING}")
         if not _blas_agrees():

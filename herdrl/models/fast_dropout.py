@@ -11,8 +11,10 @@ splitmix64(seed + i * golden) are >= round(p * 2^24): a keep probability of 1 - 
 two elements was slower: that loop did not vectorise.) Kept values are
 scaled by 1 / (1 - p), as nn.Dropout does; the backward multiplies by the same mask.
 
-Only the trainer switches it on (`use_fast_dropout`); evaluation keeps torch's dropout, so the
-authors' ST2 (evaluated with dropout on, reference §9.7) reproduces its results unchanged.
+The trainer switches it on (`use_fast_dropout`), and so does evaluation of the authors' ST2,
+which keeps dropout on at test time (reference §9.7): herdrl.policies.loader.load_policy runs
+it through the compiled forward with these masks (its results-cache entries say "hashed");
+load_policy(..., compiled=False) keeps torch's own Bernoulli masks.
 """
 from __future__ import annotations
 

@@ -11,8 +11,9 @@ are replaced by the token-mean of the queries: every logit of a row is equal, so
 is uniform and a token's output is the mean of the values (then attention dropout). False is
 ordinary softmax(q·kᵀ/4) attention. Dropout p = 0.1 everywhere, active in train() mode only;
 note the authors evaluate with dropout on (they never call eval()). The trainer switches its
-networks to hashed dropout masks (fast_dropout.py: the same dropout, ~30x cheaper masks);
-evaluation keeps torch's.
+networks to hashed dropout masks (fast_dropout.py: the same dropout, ~30x cheaper masks), and
+so does the evaluation of the authors' ST2 (through st2_compiled.py's forward; see
+herdrl.policies.loader.load_policy).
 """
 from __future__ import annotations
 

@@ -1,5 +1,6 @@
-"""ST2's forward and learning step as one compiled call each (the maths of st2.py, paper
-attention: softmax(q k^T / 4) over the tokens of a sequence, 8 heads of 16).
+"""ST2's forward and learning step as one compiled call each (the maths of st2.py: the paper's
+attention, softmax(q k^T / 4) over the tokens of a sequence, 8 heads of 16, or the authors'
+uniform one, every weight 1/L, where the q and k parts of qkv get no gradient).
 
 Tokens are rows of (R, 128) buffers. The spatial block sees R = B*3*N tokens in the order
 (b, t, n), sequences of the N agents of one frame; the temporal block the same tokens
@@ -33,7 +34,10 @@ from numba import njit
 from herdrl.models.blas import _scratch, erf_, vexp_
 from herdrl.models.common import SELF_DIM
 from herdrl.models.compiled_ops import (
+    IN,
     OUT,
+    B,
+    W,
     add_into,
     linear,
     linear_grads,
@@ -60,11 +64,8 @@ NORMS = ["spatial.attn_norm", "spatial.mlp_norm", "spatial.final_norm",
 
 
 def layout(model, spans: dict, precision: str = "float32") -> tuple:
-    """(lin (12, 4), norms (6, 2), dropout threshold and scale, low) of an ST2 model with
-    paper attention."""
-    if model.authors_attention:
-        raise ValueError("st2's compiled step implements the paper's softmax attention; the "
-                         "authors' uniform attention (authors profile) trains with autograd")
+    """(lin (12, 4), norms (6, 2), dropout threshold and scale, low, uniform) of an ST2 model;
+    uniform: the authors' attention (every weight 1/L, reference §9.7) instead of softmax."""
     lin = np.zeros((len(LINEARS), 4), np.int64)
     for k, name in enumerate(LINEARS):
         m = model.get_submodule(name)
@@ -74,7 +75,7 @@ def layout(model, spans: dict, precision: str = "float32") -> tuple:
                      np.int64)
     p = float(model.embedding_dropout.p)  # every Dropout of the model has the same p
     threshold, scale = np.uint64(round(p * 2**24)), np.float32(1.0 / (1.0 - p))  # fast_dropout's
-    return lin, norms, threshold, scale, precision == "bfloat16"
+    return lin, norms, threshold, scale, precision == "bfloat16", bool(model.authors_attention)
 
 
 @njit(cache=True)
@@ -131,6 +132,11 @@ def _layer_norm_backward(P, G, norm, dy, xh, rstd, rows, c, dx, accumulate):
                 out[j] = s * (dxh[j] - m1 - xr[j] * m2)
 
 
+# exp's argument is floored here: MKL's vector exp takes a slow path (~200 ns per element
+# against ~1 ns, measured on an AVX2 EPYC) for results that underflow (x < -87), which a trained
+# ST2's GELU inputs (phi(u) for |u| > 13) and softmax logits reach often. exp(-80) = 1.8e-35 is
+# a normal float32, so the floor changes a softmax weight or phi(u) by less than that.
+EXP_FLOOR = np.float32(-80.0)
 _SQRT_HALF = np.float32(0.7071067811865476)
 _INV_SQRT_2PI = np.float32(0.3989422804014327)
 
@@ -145,7 +151,7 @@ def _gelu(u, cdf, pdf, s):
     half = np.float32(0.5)
     for i in range(n):
         cdf[i] = half + half * cdf[i]
-        pdf[i] = -half * u[i] * u[i]
+        pdf[i] = max(-half * u[i] * u[i], EXP_FLOOR)
     vexp_(pdf, s)
     for i in range(n):
         pdf[i] *= _INV_SQRT_2PI
@@ -190,7 +196,7 @@ def _attention(qkv, seqs, length, c, pw, scratch):
                 for j in range(1, length):
                     top = max(top, row[j])
                 for j in range(length):
-                    row[j] -= top
+                    row[j] = max(row[j] - top, EXP_FLOOR)
     vexp_(pw, scratch)  # all rows at once: MKL's vector exp
     for r in range(seqs * HEADS * length):
         row = pw[r * length:(r + 1) * length]
@@ -223,9 +229,10 @@ def _attend(qkv, seqs, length, c, pk, z):
 
 
 @njit(cache=True, fastmath=_FAST)
-def _attention_backward(qkv, seqs, length, c, pw, amask, dz, dqkv):
+def _attention_backward(qkv, seqs, length, c, pw, amask, dz, dqkv, uniform):
     """dqkv (seqs*length, 3c) of z = drop(P) v, P = softmax(q k^T / sqrt(dh)), given dz;
-    amask: the weights' dropout mask (size 0: none)."""
+    amask: the weights' dropout mask (size 0: none). uniform: P = 1/L, independent of q and
+    k (the authors' attention), whose gradients are then 0."""
     dh = c // HEADS
     w3 = 3 * c
     inv = np.float32(1.0 / np.sqrt(dh))
@@ -251,6 +258,8 @@ def _attention_backward(qkv, seqs, length, c, pw, amask, dz, dqkv):
                         dvj[d] += w * dzi[d]  # d v_j += drop(P)_ij dz_i
                     dp[j] = acc * m
                     mean += p * dp[j]
+                if uniform:
+                    continue
                 q0 = (si * length + i) * w3 + h * dh
                 qi, dqi = qkv[q0:q0 + dh], dqkv[q0:q0 + dh]
                 for j in range(length):
@@ -264,7 +273,7 @@ def _attention_backward(qkv, seqs, length, c, pw, amask, dz, dqkv):
 
 @njit(cache=True)
 def _block(P, lin, norms, blk, x, seqs, length, drop, seeds, sample0, per_sample_seqs,
-           threshold, scale, low, s):
+           threshold, scale, low, uniform, s):
     """One transformer block over `seqs` sequences of `length` tokens; returns its output and
     what the backward needs. sample0: the first sample's index in the whole batch (dropout
     masks are indexed from there, so that chunks draw what one call would)."""
@@ -279,9 +288,20 @@ def _block(P, lin, norms, blk, x, seqs, length, drop, seeds, sample0, per_sample
     a_xh = np.empty(rows * c, np.float32)
     a_rs = np.empty(rows, np.float32)
     _layer_norm(P, norms[3 * blk], x, rows, c, a, a_xh, a_rs)
-    qkv = linear(P, qkv_l, a, rows, low, s)
     pw = np.empty(seqs * HEADS * length * length, np.float32)
-    _attention(qkv, seqs, length, c, pw, s)
+    if uniform:  # the authors' attention: every weight 1/L, and only v = the last c outputs
+        v_l = qkv_l.copy()
+        v_l[W] += 2 * c * v_l[IN]
+        v_l[B] += 2 * c
+        v_l[OUT] = c
+        v = linear(P, v_l, a, rows, low, s)
+        qkv = np.zeros(rows * 3 * c, np.float32)  # q and k stay 0: nothing reads them
+        for r in range(rows):
+            qkv[r * 3 * c + 2 * c:(r + 1) * 3 * c] = v[r * c:(r + 1) * c]
+        pw[:] = np.float32(1.0 / length)
+    else:
+        qkv = linear(P, qkv_l, a, rows, low, s)
+        _attention(qkv, seqs, length, c, pw, s)
     amask = none
     pk = pw
     if drop:
@@ -326,7 +346,7 @@ def _block(P, lin, norms, blk, x, seqs, length, drop, seeds, sample0, per_sample
 
 
 @njit(cache=True)
-def _block_backward(P, G, lin, norms, blk, cache, dout, seqs, length, low, s):
+def _block_backward(P, G, lin, norms, blk, cache, dout, seqs, length, low, uniform, s):
     """d loss / d (the block's input) for d loss / d out = dout; adds the block's gradients
     into G."""
     (_out, a, a_xh, a_rs, qkv, pw, amask, z, omask, m, m_xh, m_rs, pre, g, cdf, pdf, gmask,
@@ -354,7 +374,7 @@ def _block_backward(P, G, lin, norms, blk, cache, dout, seqs, length, low, s):
     linear_grads(G, out_l, z, dh, rows, 1.0, low, s)
     dz = linear_input_grad(P, out_l, dh, rows, low, s)
     dqkv = np.empty(rows * 3 * c, np.float32)
-    _attention_backward(qkv, seqs, length, c, pw, amask, dz, dqkv)
+    _attention_backward(qkv, seqs, length, c, pw, amask, dz, dqkv, uniform)
     linear_grads(G, qkv_l, a, dqkv, rows, 1.0, low, s)
     da = linear_input_grad(P, qkv_l, dqkv, rows, low, s)
     _layer_norm_backward(P, G, norms[3 * blk], da, a_xh, a_rs, rows, c, dx, True)
@@ -387,7 +407,7 @@ def _temporal_to_spatial(x, b, n, c):
 
 
 @njit(cache=True)
-def _forward(X, P, lin, norms, threshold, scale, low, drop, seeds, sample0, s):
+def _forward(X, P, lin, norms, threshold, scale, low, uniform, drop, seeds, sample0, s):
     b, n = X.shape[0], X.shape[2]
     c = lin[EMB, OUT]
     rows = b * FRAMES * n
@@ -398,10 +418,10 @@ def _forward(X, P, lin, norms, threshold, scale, low, drop, seeds, sample0, s):
         emask = np.empty(e.size, np.float32)
         hashed_mask_(e, emask, seeds[0], sample0 * FRAMES * n * c, threshold, scale)
     sp = _block(P, lin, norms, 0, e, b * FRAMES, n, drop, seeds, sample0, FRAMES, threshold,
-                scale, low, s)
+                scale, low, uniform, s)
     xt = _spatial_to_temporal(sp[0], b, n, c)
     tp = _block(P, lin, norms, 1, xt, b * n, FRAMES, drop, seeds, sample0, n, threshold,
-                scale, low, s)
+                scale, low, uniform, s)
     width = c + SELF_DIM
     zin = np.zeros(b * width, np.float32)
     inv = np.float32(1.0 / (FRAMES * n))
@@ -429,33 +449,34 @@ def _forward(X, P, lin, norms, threshold, scale, low, drop, seeds, sample0, s):
 
 
 @njit(cache=True)
-def _value(X, P, lin, norms, threshold, scale, low, drop, seeds, chunk):
+def _value(X, P, lin, norms, threshold, scale, low, uniform, drop, seeds, chunk):
     s = _scratch()
     b = X.shape[0]
     out = np.empty(b, np.float32)
     for i in range(0, b, chunk):
         j = min(b, i + chunk)
-        v = _forward(np.ascontiguousarray(X[i:j]), P, lin, norms, threshold, scale, low, drop,
-                     seeds, i, s)[-1]
+        v = _forward(np.ascontiguousarray(X[i:j]), P, lin, norms, threshold, scale, low,
+                     uniform, drop, seeds, i, s)[-1]
         out[i:j] = v
     return out
 
 
-def value(X, P, lin, norms, threshold, scale, low, drop=False, seeds=None, chunk=48):
+def value(X, P, lin, norms, threshold, scale, low, uniform=False, drop=False, seeds=None,
+          chunk=48):
     """V (B,) of frames X (B, 3, N, D), `chunk` samples per pass (activations stay in cache);
     drop: training-mode dropout from `seeds` (9 uint64)."""
     if seeds is None:
         seeds = np.zeros(SEEDS, np.uint64)
-    return _value(X, P, lin, norms, threshold, scale, low, drop, seeds, chunk)
+    return _value(X, P, lin, norms, threshold, scale, low, uniform, drop, seeds, chunk)
 
 
 @njit(cache=True)
-def _step(X, y, P, G, lin, norms, threshold, scale, low, drop, seeds):
+def _step(X, y, P, G, lin, norms, threshold, scale, low, uniform, drop, seeds):
     s = _scratch()
     b, n = X.shape[0], X.shape[2]
     c = lin[EMB, OUT]
     (x0, emask, sp, tp, zin, h0, pre0, cdf0, pdf0, h1, pre1, cdf1, pdf1,
-     v) = _forward(X, P, lin, norms, threshold, scale, low, drop, seeds, 0, s)
+     v) = _forward(X, P, lin, norms, threshold, scale, low, uniform, drop, seeds, 0, s)
     G[:] = 0.0
     loss, dv = mse_grad(v, y)
     linear_grads(G, lin[H2], h1, dv, b, 0.0, low, s)
@@ -476,17 +497,17 @@ def _step(X, y, P, G, lin, norms, threshold, scale, low, drop, seeds):
             row = dt[(i * tokens + r) * c:(i * tokens + r + 1) * c]
             for j in range(c):
                 row[j] = g[j] * inv
-    dxt = _block_backward(P, G, lin, norms, 1, tp, dt, b * n, FRAMES, low, s)
+    dxt = _block_backward(P, G, lin, norms, 1, tp, dt, b * n, FRAMES, low, uniform, s)
     dsp = _temporal_to_spatial(dxt, b, n, c)
-    de = _block_backward(P, G, lin, norms, 0, sp, dsp, b * FRAMES, n, low, s)
+    de = _block_backward(P, G, lin, norms, 0, sp, dsp, b * FRAMES, n, low, uniform, s)
     if emask.size:
         mul_into(de, emask)
     linear_grads(G, lin[EMB], x0, de, b * tokens, 0.0, low, s)
     return loss
 
 
-def step(X, y, P, G, lin, norms, threshold, scale, low, drop=False, seeds=None):
+def step(X, y, P, G, lin, norms, threshold, scale, low, uniform=False, drop=False, seeds=None):
     """Writes every gradient of MSE(V(X), y) into G (overwritten); returns the loss."""
     if seeds is None:
         seeds = np.zeros(SEEDS, np.uint64)
-    return _step(X, y, P, G, lin, norms, threshold, scale, low, drop, seeds)
+    return _step(X, y, P, G, lin, norms, threshold, scale, low, uniform, drop, seeds)

@@ -21,6 +21,7 @@ from pathlib import Path
 
 from herdrl.models import OPTIONS, POSITIONAL, build_model
 from herdrl.models.compiled_step import use_compiled_inference
+from herdrl.models.fast_dropout import use_fast_dropout
 from herdrl.policies.checkpoints import read_checkpoint
 from herdrl.policies.value_policy import ValuePolicy, value_policy_for
 from herdrl.sim.config import Scenario
@@ -47,6 +48,9 @@ class LoadedPolicy:
     scenario: Scenario  # the scenario the policy was loaded for
     trained_on: Scenario  # the counts the checkpoint was trained (or imported) with
     rebuilt: bool  # True: the model was rebuilt for `scenario`'s counts
+    # a policy with dropout at test time (the authors' ST2): "hashed" (fast_dropout's masks,
+    # through the compiled forward) or "torch" (torch's own Bernoulli masks); None: no dropout
+    dropout_masks: str | None = None
 
     @property
     def rebuilt_for(self) -> str | None:
@@ -76,12 +80,15 @@ def load_policy(checkpoint: Path | str, scenario: Scenario | str | None = None,
     """Load `checkpoint` (a herdrl .pt file) as the greedy value policy for `scenario` (None:
     the scenario it was trained on) with the observation `profile` (None: the checkpoint's).
 
-    `compiled` (default): LM-SARL, GAT-DRL and ST2 in eval mode (the paper profile's softmax
-    attention) compute their values through the compiled float32 forward (herdrl.models.compiled_step, ~2x faster evaluation than torch's layers,
-    benchmarks/eval_speed.py; it agrees with torch's to ~1e-5, tests/test_loader.py), and the
-    environments whose two best actions are within TIE_MARGIN are recomputed with torch's
-    layers, so the choices are torch's (ValuePolicy.tie_margin); False keeps torch's layers.
-    Other methods always use torch's.
+    `compiled` (default): LM-SARL, GAT-DRL and ST2 compute their values through the compiled
+    float32 forward (herdrl.models.compiled_step, ~2x faster evaluation than torch's layers,
+    benchmarks/eval_speed.py; it agrees with torch's to ~1e-5, tests/test_loader.py). For a
+    deterministic policy the environments whose two best actions are within TIE_MARGIN are
+    recomputed with torch's layers, so the choices are torch's (ValuePolicy.tie_margin). The
+    authors' ST2, which keeps dropout on at test time, then draws its masks from
+    fast_dropout's hash (seeded from torch's generator) instead of torch's Bernoulli sampler:
+    the same dropout, other random draws (dropout_masks "hashed"; ~4x faster evaluation).
+    False keeps torch's layers and torch's masks. Other methods always use torch's.
 
     See the module docstring for which counts a model can run. A file that is not a complete
     herdrl checkpoint, a variant that does not match the scenario, or weights that do not fit
@@ -119,7 +126,12 @@ def load_policy(checkpoint: Path | str, scenario: Scenario | str | None = None,
     # other model has dropout or batch norm, so the mode matters for ST2 only.
     model.train(method == "st2" and profile == "authors")
     policy = value_policy_for(model, method, variant, profile)
-    # (not under dropout: the authors' ST2 evaluates with torch's own dropout masks)
-    if compiled and not model.training and use_compiled_inference(model, "float32"):
+    masks = None
+    if model.training:  # stochastic: a near-tie is settled by the draw, not by torch's layers
+        masks = "torch"
+        if compiled and use_compiled_inference(model, "float32"):
+            use_fast_dropout(model)  # a forward with gradients (torch's layers) draws the same
+            masks = "hashed"
+    elif compiled and use_compiled_inference(model, "float32"):
         policy.tie_margin = TIE_MARGIN
-    return LoadedPolicy(policy, dict(meta), target, trained, rebuild)
+    return LoadedPolicy(policy, dict(meta), target, trained, rebuild, masks)

@@ -162,7 +162,8 @@ def method_policy(method: str, variant: str, source: str = "authors",
 
 
 def _load_ref(ref):
-    """(policy, label, meta) of a registry.CheckpointRef, for its variant's training scenario."""
+    """(policy, label, meta, dropout masks) of a registry.CheckpointRef, for its variant's
+    training scenario (masks: LoadedPolicy.dropout_masks)."""
     from herdrl.policies import registry
     from herdrl.policies.loader import load_policy
 
@@ -170,7 +171,7 @@ def _load_ref(ref):
     meta = loaded.meta
     episode = meta.get("episode") if ref.source == "ours" else None
     return loaded.policy, ref.label + (f", episode {episode}" if episode is not None else ""), \
-        meta
+        meta, loaded.dropout_masks
 
 
 # -- the cache of rollouts --------------------------------------------------------------------
@@ -198,21 +199,26 @@ class RolloutKey:
     humans_after_goal: str
     backend: str
     torch_seed: int | None = None  # stochastic policies only (ST2 under the authors' profile)
+    # stochastic policies: their dropout masks ("hashed"; None: torch's, the entries made
+    # before load_policy drew hashed masks)
+    dropout: str | None = None
 
     @property
     def stem(self) -> str:
         source = self.source + (f"-seed{self.seed}" if self.seed is not None else "")
         stem = (f"{self.scenario}_{self.phase}{self.case}_{self.method}_{source}_"
                 f"{self.humans_after_goal}_{self.backend}")
-        return stem + (f"_torch{self.torch_seed}" if self.torch_seed is not None else "")
+        stem += f"_torch{self.torch_seed}" if self.torch_seed is not None else ""
+        return stem + (f"_{self.dropout}" if self.dropout is not None else "")
 
     def serves(self, other: RolloutKey) -> bool:
         """True if this entry is the rollout `other` asks for, the training seed aside (a
-        fresh clone does not know which seeds exist) and the torch seed only where it
-        matters (a stochastic entry)."""
-        mine = asdict(self) | {"seed": None, "torch_seed": None}
-        theirs = asdict(other) | {"seed": None, "torch_seed": None}
-        return mine == theirs and (self.torch_seed is None or self.torch_seed == other.torch_seed)
+        fresh clone does not know which seeds exist) and the torch seed and dropout masks
+        only where they matter (a stochastic entry)."""
+        free = {"seed": None, "torch_seed": None, "dropout": None}
+        mine, theirs = asdict(self) | free, asdict(other) | free
+        return mine == theirs and (self.torch_seed is None or (
+            self.torch_seed == other.torch_seed and self.dropout == other.dropout))
 
 
 def _num(x) -> str:
@@ -328,7 +334,7 @@ def panel(method: str, variant: str, source: str = "authors", case: int = 12, *,
     entry is used (for ours: the lowest training seed cached)."""
     import torch
 
-    from herdrl.evaluation.results_cache import stochastic
+    from herdrl.evaluation.results_cache import STOCHASTIC_MASKS, stochastic
     from herdrl.policies import registry
     from herdrl.policies.checkpoints import HASH_SCHEME, content_hash, read_checkpoint
 
@@ -350,13 +356,14 @@ def panel(method: str, variant: str, source: str = "authors", case: int = 12, *,
             continue
         ref = refs[0]
         try:
-            policy, label, meta = _load_ref(ref)
+            policy, label, meta, masks = _load_ref(ref)
         except Exception as err:  # noqa: BLE001 (a damaged file: say so, try the cache)
             problems.append(f"{ref.path.name}: {type(err).__name__}: {err}")
             continue
         sto = stochastic(meta["method"], meta.get("profile", "paper"))
         key = RolloutKey(**base, source=src, seed=ref.seed,
-                         torch_seed=int(torch_seed) if sto else None)
+                         torch_seed=int(torch_seed) if sto else None,
+                         dropout=None if masks in (None, "torch") else masks)
         torch.manual_seed(torch_seed)
         traj = rollout_trajectory(policy, scenario, case, phase=phase, config=cfg,
                                   backend=backend)
@@ -371,7 +378,8 @@ def panel(method: str, variant: str, source: str = "authors", case: int = 12, *,
                      cache_written=written)
     entries = cached_entries(directory)
     for src in sources:
-        want = RolloutKey(**base, source=src, seed=None, torch_seed=int(torch_seed))
+        want = RolloutKey(**base, source=src, seed=None, torch_seed=int(torch_seed),
+                          dropout=STOCHASTIC_MASKS)
         hits = sorted(((k, p) for k, p in entries if k.source == src and k.serves(want)),
                       key=lambda kp: -1 if kp[0].seed is None else kp[0].seed)
         if hits:
