@@ -54,7 +54,8 @@ bench-train: setup
 	$(PY) benchmarks/train_speed.py --episodes 500 --methods her-drl lm-sarl lstm-rl
 	$(PY) benchmarks/train_speed.py --episodes 50 --methods st2 --val-cases 10
 
-# Tables I, II, the ablation and the paper's claims: papermill runs
+# Tables I, II, the ablation and the paper's claims (then paper_figures/runs.md, the campaign's
+# runs, and profiles.md, HeR-DRL vs HoR-DRL under both observation profiles): papermill runs
 # notebooks/{table1,table2,ablation,claims}.ipynb into paper_figures/ (md, csv, tex, claims.md,
 # paper_settings.md + executed notebooks and HTML). Evaluations are cached in
 # data/results/cache/, keyed by checkpoint content hash + scenario + profile + backend +
@@ -67,6 +68,7 @@ TABLE_PARAMS ?= --as-fresh-clone --param compute_st2=false
 tables: setup
 	$(PY) -m herdrl.repro.reproduce table1 table2 ablation claims $(TABLE_PARAMS)
 	$(PY) -m herdrl campaign campaign/plan.toml --table paper_figures/runs.md
+	$(PY) -m herdrl.repro.profiles
 
 # Figure 5 (trajectories) and the learning curves, PNG + PDF under paper_figures/.
 # Built as a fresh clone builds them, like the tables (FIGURE_PARAMS= redraws with the imported

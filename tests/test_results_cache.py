@@ -140,6 +140,10 @@ def test_committed_cache_is_consistent():
         pytest.skip("no committed cache entries")
     index = rc.read_index(rc.DEFAULT_CACHE_DIR)
     hashes = {v["sha256_16"] for v in index["checkpoints"].values()}
+    # the runs a fresh clone has the files of but that the registry does not index: the
+    # authors-profile runs (herdrl.repro.profiles reads their entries)
+    authors_runs = sorted((rc.ROOT / "data" / "runs").glob("*/*/authors-profile/seed*/best.pt"))
+    hashes |= {rc.checkpoint_hash(p) for p in authors_runs}
     for path in entries:
         meta = json.loads(path.read_text())
         key = rc.CacheKey(**meta["cache_key"])
