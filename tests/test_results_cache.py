@@ -103,6 +103,14 @@ def test_the_authors_st2_is_cached_under_its_dropout_masks(dirs, tmp_path):
                                num_envs=2)
     assert torch_key.dropout is None and torch_key != first.key
     assert rc._find_entry(rc.read_dirs(), torch_key) is None
+    # an entry made with torch's masks (here: the seed-0 rows stored as torch seed 5's) is
+    # served where no hashed entry exists, under its own key
+    old = rc.CacheKey.of(first.key.checkpoint, settings, "authors", torch_seed=5, num_envs=2)
+    meta = dict(first.meta, cache_key=rc.asdict(old), dropout_masks="torch")
+    (first.path.parent / f"{old.stem}.csv").write_bytes(first.path.read_bytes())
+    (first.path.parent / f"{old.stem}.json").write_text(json.dumps(meta))
+    served = rc.lookup(path, settings, num_envs=2, torch_seed=5, compute=False)
+    assert served.origin == "cache" and served.key == old and served.records == first.records
 
 
 def test_missing_checkpoint_names_the_command(dirs):

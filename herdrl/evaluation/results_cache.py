@@ -113,8 +113,9 @@ def stochastic(method: str, profile: str) -> bool:
 
 # the dropout masks a stochastic policy is evaluated with here: load_policy's default
 # (herdrl.policies.loader), fast_dropout's hashed masks through the compiled forward. Entries
-# made before it (torch's Bernoulli masks) have dropout None in their key and stay readable
-# under that key; they are not what a lookup asks for.
+# made before it (torch's Bernoulli masks) have dropout None in their key; a lookup that finds
+# no hashed entry serves such an entry (another draw of the same policy, labelled by its key)
+# instead of recomputing it.
 STOCHASTIC_MASKS = "hashed"
 
 
@@ -459,6 +460,12 @@ def lookup(checkpoint, settings: EvalSettings, *, profile: str | None = None,
     if path is not None:  # a hash from the file: it must be the scheme the cache is keyed by
         _require_current(read_dirs())
     found = _find_entry(read_dirs(), key)
+    if found is None and key.dropout is not None:
+        # an entry made with torch's masks is an equally valid draw of the same stochastic
+        # policy: served (under its own key, which says so) rather than recomputed
+        found = _find_entry(read_dirs(), replace(key, dropout=None))
+        if found is not None:
+            key = replace(key, dropout=None)
     if found is not None:
         entry, csv_path, entry_meta = found
         records = [r for r in read_records(csv_path.with_suffix(".csv"))

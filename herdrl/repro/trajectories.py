@@ -33,7 +33,7 @@ import io
 import json
 import math
 import os
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -380,8 +380,12 @@ def panel(method: str, variant: str, source: str = "authors", case: int = 12, *,
     for src in sources:
         want = RolloutKey(**base, source=src, seed=None, torch_seed=int(torch_seed),
                           dropout=STOCHASTIC_MASKS)
-        hits = sorted(((k, p) for k, p in entries if k.source == src and k.serves(want)),
-                      key=lambda kp: -1 if kp[0].seed is None else kp[0].seed)
+        hits = []
+        for masks in (STOCHASTIC_MASKS, None):  # as the results cache: torch's masks next
+            if not hits:
+                want = replace(want, dropout=masks)
+                hits = sorted(((k, p) for k, p in entries if k.source == src and k.serves(want)),
+                              key=lambda kp: -1 if kp[0].seed is None else kp[0].seed)
         if hits:
             key, path = hits[0]
             traj, meta = read_cached(path)
