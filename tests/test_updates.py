@@ -153,24 +153,6 @@ def test_backward_without_gradient_buffers_is_refused():
 
 
 # ---------------------------------------------------------------- the fused step
-def _fused_step_within_rounding_of_the_kernel(method, variant, humans, others):
-    torch.manual_seed(0)
-    model = build_model(method, variant, humans, others)
-    kernel, fused = KernelUpdate(model, 1e-3), FusedUpdate(copy.deepcopy(model), 1e-3)
-    x, y = batch(model, b=1)
-    with torch.no_grad():
-        value, saved = kernel.kernel.forward(x, keep=True)
-        diff = value - y
-        kernel.kernel.backward(saved, diff * (2.0 / diff.numel()))
-    fused.flat.grad.fill_(float("nan"))
-    loss = fused.fused.step(x, y)
-    assert loss == pytest.approx(diff.square().mean().item(), rel=1e-5)
-    for name, (offset, size) in kernel.spans.items():
-        got, want = fused.flat.grad[offset:offset + size], kernel.flat.grad[offset:offset + size]
-        assert (got - want).abs().max() <= 1e-6 * want.abs().max() + 1e-12, name
-    torch.testing.assert_close(fused.fused.value(x), value, rtol=1e-5, atol=1e-6)
-
-
 @needs_sgemm
 @pytest.mark.parametrize("method,variant,humans,others", CASES + [("hor-drl", "single", 20, 0)])
 @pytest.mark.parametrize("b", [100, 37, 1])
@@ -180,9 +162,6 @@ def test_fused_step_is_bitwise_the_torch_kernel(method, variant, humans, others,
     A one-row batch (not a training shape) is held to float32 rounding instead, 1e-6 of each
     gradient: for it torch's kernels take other paths than sgemm_ on some CPUs (seen on AVX2;
     bitwise on the AVX-512 machines)."""
-    if b == 1:
-        _fused_step_within_rounding_of_the_kernel(method, variant, humans, others)
-        return
     torch.manual_seed(0)
     model = build_model(method, variant, humans, others)
     kernel, fused = KernelUpdate(model, 1e-3), FusedUpdate(copy.deepcopy(model), 1e-3)
@@ -193,6 +172,14 @@ def test_fused_step_is_bitwise_the_torch_kernel(method, variant, humans, others,
         kernel.kernel.backward(saved, diff * (2.0 / diff.numel()))
     fused.flat.grad.fill_(float("nan"))  # every gradient must be written
     loss = fused.fused.step(x, y)
+    if b == 1:
+        assert loss == pytest.approx(diff.square().mean().item(), rel=1e-5)
+        for name, (offset, size) in kernel.spans.items():
+            got = fused.flat.grad[offset:offset + size]
+            want = kernel.flat.grad[offset:offset + size]
+            assert (got - want).abs().max() <= 1e-6 * want.abs().max() + 1e-12, name
+        torch.testing.assert_close(fused.fused.value(x), value, rtol=1e-5, atol=1e-6)
+        return
     assert loss == diff.square().mean().item()
     for name, (offset, size) in kernel.spans.items():
         assert torch.equal(fused.flat.grad[offset:offset + size],

@@ -51,22 +51,20 @@ def authors_profile_runs(method: str, runs_dir: Path | None = None) -> list[tupl
     return sorted(found)
 
 
-def _paper_seeds(method: str, settings: EvalSettings, compute: bool):
-    """(seed, records) of the paper-profile runs (the registry's "ours")."""
-    out = []
-    for known in rc.known_checkpoints(method, settings.variant, "ours"):
-        try:
-            out.append((known.seed, rc.lookup(known, settings, compute=compute).records))
-        except (rc.NotAvailable, rc.NotComputed):
-            continue
-    return out
+def _runs(method: str, profile: str, runs_dir=None) -> list[tuple[int, object]]:
+    """(seed, checkpoint) of a method's 5H2O runs under a profile: the registry's "ours"
+    (a fresh clone knows them through the cache's index), or the authors-profile files."""
+    if profile == "paper":
+        return [(k.seed, k) for k in rc.known_checkpoints(method, "multi", "ours")]
+    return authors_profile_runs(method, runs_dir)
 
 
-def _authors_seeds(method: str, settings: EvalSettings, compute: bool, runs_dir=None):
+def _seed_records(runs, settings: EvalSettings, compute: bool) -> list[tuple[int, list]]:
+    """(seed, records) of the runs evaluated under `settings` (others are left out)."""
     out = []
-    for seed, path in authors_profile_runs(method, runs_dir):
+    for seed, checkpoint in runs:
         try:
-            out.append((seed, rc.lookup(path, settings, compute=compute).records))
+            out.append((seed, rc.lookup(checkpoint, settings, compute=compute).records))
         except (rc.NotAvailable, rc.NotComputed):
             continue
     return out
@@ -90,8 +88,7 @@ def build(compute: bool = False, runs_dir=None, resamples: int = 2000) -> Compar
         records = {}
         for method in METHODS:
             for profile in PROFILES:
-                runs = (_paper_seeds(method, settings, compute) if profile == "paper"
-                        else _authors_seeds(method, settings, compute, runs_dir))
+                runs = _seed_records(_runs(method, profile, runs_dir), settings, compute)
                 records[_key(method, profile), SCENARIO] = [r for _, r in runs]
                 table.seeds[method, profile, setting] = [
                     (s, 100.0 * sum(x.status == "success" for x in r) / len(r)) for s, r in runs]
