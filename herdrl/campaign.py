@@ -60,7 +60,7 @@ from herdrl.util.atomic import FolderBusy, folder_locked, lock_folder
 
 ROOT = registry.ROOT
 TABLE2_SCENARIOS = ("5H3O", "5H4O", "5H5O", "6H2O", "7H2O", "8H2O")
-AUTHORS_PROFILE_FOLDER = "authors-profile"
+AUTHORS_PROFILE_FOLDER = registry.AUTHORS_PROFILE_FOLDER
 CLUSTERS = ("auto", "local", "slurm", "debug")
 LOCAL_TIMEOUT_MIN = 60 * 24 * 365  # the local executor's job time limit: none in practice
 

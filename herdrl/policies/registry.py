@@ -24,6 +24,10 @@ from herdrl.sim.variants import TRAIN_SCENARIO
 from herdrl.util.paths import ROOT  # noqa: E402  (the project root)
 
 RUNS_DIR = ROOT / "data" / "runs"
+# runs trained under the authors' observation profile sit in <scenario>/<method>/ of this
+# folder, out of the registry's sight ("ours" are the paper-profile runs): campaign.py trains
+# them there, repro/profiles.py reads them
+AUTHORS_PROFILE_FOLDER = "authors-profile"
 AUTHORS_DIR = ROOT / "data" / "checkpoints" / "authors"
 SOURCES = ("ours", "authors")
 SOURCE_LABELS = {"ours": "ours", "authors": "authors' release"}

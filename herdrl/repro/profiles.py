@@ -19,13 +19,13 @@ import io
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from herdrl.campaign import AUTHORS_PROFILE_FOLDER
 from herdrl.evaluation import results_cache as rc
-from herdrl.policies.registry import ROOT
+from herdrl.policies.registry import AUTHORS_PROFILE_FOLDER, RUNS_DIR
 from herdrl.repro.claims import Estimate, Missing, SeedsSource
 from herdrl.repro.stats import intervals, seed_level_interval
 from herdrl.sim.settings import EvalSettings
 from herdrl.util.atomic import write_texts_if_changed
+from herdrl.util.paths import ROOT
 
 SCENARIO = "5H2O"
 METHODS = ("her-drl", "hor-drl")
@@ -42,7 +42,7 @@ def _key(method: str, profile: str) -> str:
 
 def authors_profile_runs(method: str, runs_dir: Path | None = None) -> list[tuple[int, Path]]:
     """(seed, best.pt) of the authors-profile runs of `method` on 5H2O, by seed."""
-    base = Path(runs_dir or ROOT / "data" / "runs") / SCENARIO / method / AUTHORS_PROFILE_FOLDER
+    base = Path(runs_dir or RUNS_DIR) / SCENARIO / method / AUTHORS_PROFILE_FOLDER
     found = []
     for best in sorted(base.glob("seed*/best.pt")):
         digits = best.parent.name[4:]
