@@ -747,12 +747,18 @@ def run_campaign(plan: Plan, *, workers: int = 2, cluster: str = "auto",
                 active[run] = job
                 say(f"{run.name}: job {job.job_id} is still queued or running; watching it")
     last_line = None
-    previous = signal.getsignal(signal.SIGTERM)
+    previous = signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)
 
     def on_term(signum, frame):
         raise KeyboardInterrupt("SIGTERM")
 
     signal.signal(signal.SIGTERM, on_term)
+    # Before any job starts (they inherit it): SIGINT must raise KeyboardInterrupt here and in
+    # the jobs. A process started in the background by a non-interactive shell (`nohup python
+    # -m herdrl campaign ... &` in a script) has SIGINT ignored, and exec keeps it ignored:
+    # then neither `kill -INT` nor submitit's cancel (a SIGINT to a job's controller) stops
+    # anything.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         while queue or active or elsewhere:
             if executor.cluster == "slurm" and queue:
@@ -824,17 +830,19 @@ def run_campaign(plan: Plan, *, workers: int = 2, cluster: str = "auto",
                     time.sleep(0.1)
             except KeyboardInterrupt:
                 pass
-            for job in active.values():
-                if not job.done():
-                    job.cancel(check=False)
-            where = "the running jobs were stopped"
+            left = _stop_local_jobs(list(active.values()))
+            where = ("the running jobs were stopped" if not left else
+                     "these jobs did not stop, kill them: " + ", ".join(
+                         f"job {job.job_id} (kill -9 {' '.join(map(str, pids))})"
+                         for job, pids in left))
         elif executor.cluster == "slurm":
             where = "the SLURM jobs go on (scancel them to stop)"
         else:
             where = "the run was stopped"
         raise KeyboardInterrupt(f"{where}; run the campaign again to resume from last.pt")
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        signal.signal(signal.SIGTERM, previous[0])
+        signal.signal(signal.SIGINT, previous[1])
     say(f"campaign finished: {done} of {len(plan.runs)} runs done"
         + (f", {len(failed)} failed: {', '.join(r.name for r in failed)}" if failed else ""))
     return 1 if failed else 0
@@ -868,6 +876,41 @@ class _StderrInto:
         os.dup2(self.saved, 2)
         os.close(self.saved)
         return False
+
+
+def _process_tree(pid: int) -> list[int]:
+    """pid and its descendants (Linux /proc; just [pid] elsewhere)."""
+    tree, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        tree.append(p)
+        with contextlib.suppress(OSError, ValueError):
+            for task in Path(f"/proc/{p}/task").iterdir():
+                todo += [int(c) for c in (task / "children").read_text().split()]
+    return tree
+
+
+def _stop_local_jobs(jobs: list, grace_s: float = 10.0) -> list[tuple[object, list[int]]]:
+    """Stop the local executor's running jobs: submitit's cancel (SIGINT to each job's
+    controller, which forwards it to the training and then kills it), then SIGKILL to the
+    process tree of any job still running after grace_s. Returns (job, pids) of the jobs that
+    are still running after that (none, normally)."""
+    running = [job for job in jobs if not job.done()]
+    for job in running:
+        job.cancel(check=False)
+    deadline = time.monotonic() + grace_s
+    while time.monotonic() < deadline and not all(job.done() for job in running):
+        time.sleep(0.1)
+    left = []
+    for job in (j for j in running if not j.done()):
+        pids = _process_tree(int(job.job_id))
+        for pid in reversed(pids):  # the training first, its controller last
+            with contextlib.suppress(OSError):
+                os.kill(pid, signal.SIGKILL)
+        time.sleep(0.5)
+        if not job.done():
+            left.append((job, pids))
+    return left
 
 
 def _submit(executor, folder: Path, run: Run, evaluation: Evaluation):

@@ -307,6 +307,104 @@ def test_a_tiny_campaign_killed_and_resumed(tmp_path, monkeypatch):
     assert [campaign.missing_evaluations(r, plan.evaluation) for r in plan.runs] == [[], []]
 
 
+STOPPABLE_PLAN = """
+runs_dir = "runs"
+[defaults]
+num_envs = 2
+val_every = 1000
+val_cases = 2
+log_every = 2
+checkpoint_every = 2
+val_workers = 0
+[evaluate]
+enabled = false
+[[group]]
+scenario = "3H1O"
+methods = ["her-drl"]
+seeds = [0]
+episodes = 100000
+"""
+
+
+def _processes_naming(text: str) -> list[int]:
+    """Live (not zombie) processes whose command line contains `text` (Linux /proc)."""
+    pids = []
+    for proc in Path("/proc").iterdir():
+        try:
+            if not proc.name.isdigit() or text not in (proc / "cmdline").read_text():
+                continue
+            if (proc / "stat").read_text().rsplit(")", 1)[1].split()[0] != "Z":
+                pids.append(int(proc.name))
+        except OSError:
+            continue
+    return pids
+
+
+@pytest.mark.skipif(not Path("/proc/self/cmdline").is_file(), reason="needs Linux /proc")
+def test_a_sigterm_stops_the_jobs_of_a_campaign_started_with_sigint_ignored(tmp_path,
+                                                                           monkeypatch):
+    """`nohup python -m herdrl campaign PLAN &` in a script starts the campaign with SIGINT
+    ignored, which its jobs would inherit; a SIGTERM to the campaign alone must still stop
+    every job, and say so only if it did."""
+    plan_path = tmp_path / "plan.toml"
+    plan_path.write_text(STOPPABLE_PLAN)
+    (run,) = read_plan(plan_path).runs
+    jobs = tmp_path / "jobs"
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "OMP_WAIT_POLICY": "PASSIVE",
+           "HERDRL_CACHE_DIR": str(tmp_path / "cache")}
+    cmd = [sys.executable, "-m", "herdrl", "campaign", str(plan_path), "--workers", "1",
+           "--cluster", "local", "--jobs-dir", str(jobs), "--poll", "0.3"]
+
+    def ignore_sigint():
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    with (tmp_path / "out.txt").open("w") as out:
+        child = subprocess.Popen(cmd, env=env, cwd=tmp_path, stdout=out, stderr=subprocess.STDOUT,
+                                 start_new_session=True, preexec_fn=ignore_sigint)
+    try:
+        deadline = time.monotonic() + 120
+        while run_status(run, check_lock=False).episode < 4:
+            assert child.poll() is None, (tmp_path / "out.txt").read_text()
+            assert time.monotonic() < deadline, "the campaign made no progress in 120 s"
+            time.sleep(0.1)
+        assert _processes_naming(str(jobs)), "no job process found"
+        child.send_signal(signal.SIGTERM)  # the campaign's process only
+        child.wait(timeout=60)
+        deadline = time.monotonic() + 10
+        while _processes_naming(str(jobs)) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        left = _processes_naming(str(jobs))
+    finally:
+        if child.poll() is None:
+            os.killpg(child.pid, signal.SIGKILL)
+        for pid in _processes_naming(str(jobs)):
+            os.kill(pid, signal.SIGKILL)
+    text = (tmp_path / "out.txt").read_text()
+    assert left == [], f"job processes still running after the campaign stopped:\n{text}"
+    assert "the running jobs were stopped" in text
+    assert not campaign.folder_locked(run.folder)
+    assert run_status(run, check_lock=False).state == "partial"  # and it can resume
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux /proc")
+def test_the_process_tree_of_a_job_holds_its_grandchildren():
+    """What a stuck job's SIGKILL reaches: the controller and the training it started."""
+    parent = subprocess.Popen([sys.executable, "-c", "import subprocess, sys; "
+                               "subprocess.run([sys.executable, '-c', 'import time; "
+                               "time.sleep(60)'])"])
+    try:
+        deadline = time.monotonic() + 30
+        while len(tree := campaign._process_tree(parent.pid)) < 2:
+            assert time.monotonic() < deadline, "the grandchild never started"
+            time.sleep(0.05)
+        assert tree[0] == parent.pid and len(tree) == 2
+        assert "time.sleep(60)" in Path(f"/proc/{tree[1]}/cmdline").read_text()
+    finally:
+        for pid in reversed(campaign._process_tree(parent.pid)):
+            os.kill(pid, signal.SIGKILL)
+        parent.wait()
+
+
 def test_the_runs_table_reports_state_wall_time_and_best_validation(tmp_path, capsys):
     plan_file = tmp_path / "p.toml"
     plan_file.write_text('runs_dir = "runs"\n[[group]]\nscenario = "3H1O"\n'
