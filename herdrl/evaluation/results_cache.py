@@ -119,6 +119,18 @@ def stochastic(method: str, profile: str) -> bool:
 STOCHASTIC_MASKS = "hashed"
 
 
+def mask_fallbacks(dropout: str | None) -> tuple[str | None, ...]:
+    """The dropout masks whose entries serve a key made with `dropout`, best first: its own,
+    then torch's (None). Used by this cache and by the rollout cache (repro.trajectories)."""
+    return (dropout,) if dropout is None else (dropout, None)
+
+
+def key_dropout(masks: str | None) -> str | None:
+    """A key's dropout field for a policy's LoadedPolicy.dropout_masks: None for torch's
+    masks ('torch') or for a deterministic policy (None)."""
+    return None if masks in (None, "torch") else masks
+
+
 @dataclass(frozen=True)
 class CacheKey:
     checkpoint: str  # 16 hex digits
@@ -459,13 +471,14 @@ def lookup(checkpoint, settings: EvalSettings, *, profile: str | None = None,
     directory = cache_dir()
     if path is not None:  # a hash from the file: it must be the scheme the cache is keyed by
         _require_current(read_dirs())
-    found = _find_entry(read_dirs(), key)
-    if found is None and key.dropout is not None:
+    found = None
+    for masks in mask_fallbacks(key.dropout):
         # an entry made with torch's masks is an equally valid draw of the same stochastic
         # policy: served (under its own key, which says so) rather than recomputed
-        found = _find_entry(read_dirs(), replace(key, dropout=None))
+        found = _find_entry(read_dirs(), replace(key, dropout=masks))
         if found is not None:
-            key = replace(key, dropout=None)
+            key = replace(key, dropout=masks)
+            break
     if found is not None:
         entry, csv_path, entry_meta = found
         records = [r for r in read_records(csv_path.with_suffix(".csv"))
@@ -518,7 +531,7 @@ def adopt_result(csv_path, checkpoint, *, cases: int, first: int = 0, phase: str
     # the masks the source was made with (files written before dropout_masks existed: torch's)
     masks = source.get("dropout_masks", "torch")
     extra = ({"torch_seed": int(torch_seed), "num_envs": int(num_envs),
-              "dropout": None if masks == "torch" else masks}
+              "dropout": key_dropout(masks)}
              if stochastic(meta["method"], profile) else {})
     settings = EvalSettings.of(source["scenario"], humans_after_goal=source["humans_after_goal"],
                                backend=source["backend"], phase=phase, first=first, cases=cases)

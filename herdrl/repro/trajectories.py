@@ -33,7 +33,7 @@ import io
 import json
 import math
 import os
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -334,7 +334,8 @@ def panel(method: str, variant: str, source: str = "authors", case: int = 12, *,
     entry is used (for ours: the lowest training seed cached)."""
     import torch
 
-    from herdrl.evaluation.results_cache import STOCHASTIC_MASKS, stochastic
+    from herdrl.evaluation.results_cache import (STOCHASTIC_MASKS, key_dropout,
+                                                 mask_fallbacks, stochastic)
     from herdrl.policies import registry
     from herdrl.policies.checkpoints import HASH_SCHEME, content_hash, read_checkpoint
 
@@ -363,7 +364,7 @@ def panel(method: str, variant: str, source: str = "authors", case: int = 12, *,
         sto = stochastic(meta["method"], meta.get("profile", "paper"))
         key = RolloutKey(**base, source=src, seed=ref.seed,
                          torch_seed=int(torch_seed) if sto else None,
-                         dropout=None if masks in (None, "torch") else masks)
+                         dropout=key_dropout(masks))
         torch.manual_seed(torch_seed)
         traj = rollout_trajectory(policy, scenario, case, phase=phase, config=cfg,
                                   backend=backend)
@@ -378,14 +379,14 @@ def panel(method: str, variant: str, source: str = "authors", case: int = 12, *,
                      cache_written=written)
     entries = cached_entries(directory)
     for src in sources:
-        want = RolloutKey(**base, source=src, seed=None, torch_seed=int(torch_seed),
-                          dropout=STOCHASTIC_MASKS)
         hits = []
-        for masks in (STOCHASTIC_MASKS, None):  # as the results cache: torch's masks next
-            if not hits:
-                want = replace(want, dropout=masks)
-                hits = sorted(((k, p) for k, p in entries if k.source == src and k.serves(want)),
-                              key=lambda kp: -1 if kp[0].seed is None else kp[0].seed)
+        for masks in mask_fallbacks(STOCHASTIC_MASKS):  # as the results cache does
+            want = RolloutKey(**base, source=src, seed=None, torch_seed=int(torch_seed),
+                              dropout=masks)
+            hits = sorted(((k, p) for k, p in entries if k.source == src and k.serves(want)),
+                          key=lambda kp: -1 if kp[0].seed is None else kp[0].seed)
+            if hits:
+                break
         if hits:
             key, path = hits[0]
             traj, meta = read_cached(path)
