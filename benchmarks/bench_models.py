@@ -8,28 +8,12 @@ Run with one thread, as training does:
 """
 from __future__ import annotations
 
-import statistics
 import sys
-import time
 
 import torch
 
 from herdrl.models import METHODS, MULTI_ONLY, build_model, input_dim
-
-
-def _median_ms(fn, repeats: int, warmup: int, rounds: int = 5) -> float:
-    """The lowest of `rounds` medians of `repeats` calls (this VM's timings are noisy)."""
-    for _ in range(warmup):
-        fn()
-    medians = []
-    for _ in range(rounds):
-        times = []
-        for _ in range(repeats):
-            t = time.perf_counter()
-            fn()
-            times.append(time.perf_counter() - t)
-        medians.append(statistics.median(times))
-    return 1000 * min(medians)
+from timing import best_median_ms  # benchmarks/timing.py
 
 
 def bench(method: str, variant: str) -> dict[str, float]:
@@ -46,7 +30,7 @@ def bench(method: str, variant: str) -> dict[str, float]:
         model.zero_grad(set_to_none=True)
         torch.nn.functional.mse_loss(model(batch), target).backward()
 
-    out["fwd+bwd@100"] = _median_ms(fwd_bwd, 200, 50)
+    out["fwd+bwd@100"] = best_median_ms(fwd_bwd, 200, rounds=5, warmup=50)
     for name, kwargs in (("update@100 fused Adam", {"fused": True}), ("update@100 Adam", {})):
         opt = torch.optim.Adam(model.parameters(), lr=1e-3, **kwargs)
 
@@ -54,14 +38,14 @@ def bench(method: str, variant: str) -> dict[str, float]:
             fwd_bwd()
             opt.step()
 
-        out[name] = _median_ms(update, 200, 50)
+        out[name] = best_median_ms(update, 200, rounds=5, warmup=50)
     acting = torch.randn(64 * 81, *shape)
 
     def act():
         with torch.no_grad():
             model(acting)
 
-    out["act@5184"] = _median_ms(act, 5, 2)
+    out["act@5184"] = best_median_ms(act, 5, rounds=5, warmup=2)
     return out
 
 

@@ -27,8 +27,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import statistics
-import time
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
@@ -42,22 +40,10 @@ from herdrl.models import FRAMES, METHODS, build_model, input_dim
 from herdrl.models.blas import HAVE_BF16_GEMM, HAVE_SGEMM, _scratch, mm
 from herdrl.models.compiled_step import use_compiled_inference
 from herdrl.models.fast_dropout import use_fast_dropout
+from timing import best_median_ms  # benchmarks/timing.py
 
 EPISODES = {"5H2O": 15_000, "5H": 10_000}
 STEPS_PER_EPISODE = {"5H2O": 41.3, "5H": 44.0}  # the authors' mean episode lengths (data.txt)
-
-
-def best_median_ms(fn, repeats: int, rounds: int = 3) -> float:
-    fn()
-    medians = []
-    for _ in range(rounds):
-        times = []
-        for _ in range(repeats):
-            t = time.perf_counter()
-            fn()
-            times.append(time.perf_counter() - t)
-        medians.append(statistics.median(times))
-    return 1000 * min(medians)
 
 
 def gemm_rates() -> dict[str, float]:
