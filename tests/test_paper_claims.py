@@ -104,6 +104,35 @@ def test_missing_method_is_not_evaluated():
     assert found.verdict == cl.NOT_EVALUATED and "HoR-DRL" in found.text
 
 
+def test_a_method_the_source_may_leave_out_is_left_out_and_named():
+    """Our sources have no ST2 yet: Table I's 'HeR-DRL has the best ...' is then checked
+    against the other methods and says so; a claim about ST2 itself stays not evaluated."""
+    her = [EpisodeRecord(**{**r.__dict__, "danger_dist_sum": 1.5 * r.danger_dist_sum})
+           for r in _records(990, 10, 0, disc_every=20)]  # fewer and less close intrusions
+    worse = {m: _records(950, 50, 0, disc_every=5) for m in cl.SINGLE if m != "st2"}
+    records = {(m, "5H"): r for m, r in {"her-drl": her, **worse}.items()}
+    best = next(c for c in cl.CLAIMS if c.key == "best-single")
+    strict = cl.MeasuredSource("strict", records, resamples=300)
+    assert cl.check(best, strict).verdict == cl.NOT_EVALUATED
+    lenient = cl.MeasuredSource("lenient", records, resamples=300, may_leave_out=("st2",))
+    found = cl.check(best, lenient)
+    assert found.verdict == f"{cl.SUPPORTED} without ST2", found
+    assert "ST2 left out: no result yet" in found.text
+    # the same claim, now with an ST2 better than HeR-DRL: not left out, and it decides
+    records[("st2", "5H")] = _records(1000, 0, 0)
+    with_st2 = cl.MeasuredSource("with", records, resamples=300, may_leave_out=("st2",))
+    assert cl.check(best, with_st2).verdict == cl.CONTRADICTED
+    # a method the source may not leave out is still missing; so is ST2 where it is the point
+    del records[("st2", "5H")], records[("lm-sarl", "5H")]
+    found = cl.check(best, cl.MeasuredSource("t", records, may_leave_out=("st2",)))
+    assert found.verdict == cl.NOT_EVALUATED and "LM-SARL" in found.text
+    second = next(c for c in cl.CLAIMS if c.key == "second-to-st2")
+    assert cl.check(second, lenient).verdict == cl.NOT_EVALUATED
+    seeds = cl.SeedsSource("seeds", {k: [v, v] for k, v in records.items()},
+                           may_leave_out=("st2",))
+    assert cl.check(best, seeds).verdict == cl.NOT_EVALUATED  # LM-SARL is missing there too
+
+
 def test_smoothness_pairs_successful_cases():
     her = _records(100, 0, 0, heading=1.0)
     other = {m: _records(100, 0, 0, heading=2.0) for m in cl.SINGLE}

@@ -9,9 +9,15 @@ interval (herdrl.repro.stats); a comparison is *resolved* when its interval excl
 Verdicts: `supported`, `contradicted`, `not resolved at 95 %`, or `not evaluated` (a method
 the claim needs has no result from that source). For the paper's own numbers (no intervals)
 a claim is either supported or contradicted by them.
+
+A source may name methods it has no results for yet (`may_leave_out`, e.g. ST2 for our
+trainings until its runs exist). A claim that compares HeR-DRL with such a method among
+others is then checked against the others, and its verdict says so: "supported without ST2".
+A claim about that method itself (HeR-DRL second to ST2) stays `not evaluated`.
 """
 from __future__ import annotations
 
+import copy
 import itertools
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -49,7 +55,17 @@ def _name(method: str) -> str:
 
 
 class Missing(LookupError):
-    """A result the claim needs is not there."""
+    """A result the claim needs is not there (`method`: whose, where one method is)."""
+
+    def __init__(self, message: str, method: str | None = None):
+        super().__init__(message)
+        self.method = method
+
+
+def _others(src, methods: Sequence[str]) -> tuple[str, ...]:
+    """`methods` less those the source leaves out of this check (see `check`)."""
+    left_out = getattr(src, "left_out", frozenset())
+    return tuple(m for m in methods if m not in left_out)
 
 
 @dataclass(frozen=True)
@@ -96,7 +112,7 @@ class PaperSource:
     def value(self, method: str, scenario: str, metric: str) -> float:
         v = paper_value(self._table(scenario), method, scenario, metric)
         if v is None:
-            raise Missing(f"the paper has no {_name(method)} row for {scenario}")
+            raise Missing(f"the paper has no {_name(method)} row for {scenario}", method)
         return v
 
     def diff(self, a: str, b: str, scenario: str, metric: str) -> Estimate:
@@ -121,14 +137,15 @@ class MeasuredSource:
     """Per-case records of evaluations: `records[(method, scenario)]` -> EpisodeRecords."""
 
     def __init__(self, name: str, records: Mapping[tuple[str, str], Sequence],
-                 resamples: int = 2000, seed: int = 0):
+                 resamples: int = 2000, seed: int = 0, may_leave_out: Sequence[str] = ()):
         self.name, self._records = name, dict(records)
         self.resamples, self.seed = resamples, seed
+        self.may_leave_out = tuple(may_leave_out)
 
     def _get(self, method: str, scenario: str) -> Sequence:
         recs = self._records.get((method, scenario))
         if not recs:
-            raise Missing(f"no {_name(method)} result on {scenario}")
+            raise Missing(f"no {_name(method)} result on {scenario}", method)
         return recs
 
     def _paired(self, a: str, b: str, scenario: str) -> tuple[CaseArrays, CaseArrays]:
@@ -199,15 +216,17 @@ class SeedsSource:
     with fewer than `min_seeds` seeds is Missing."""
 
     def __init__(self, name: str, records: Mapping[tuple[str, str], Sequence[Sequence]],
-                 resamples: int = 2000, seed: int = 0, min_seeds: int = 2):
+                 resamples: int = 2000, seed: int = 0, min_seeds: int = 2,
+                 may_leave_out: Sequence[str] = ()):
         self.name, self._records = name, dict(records)
         self.resamples, self.seed, self.min_seeds = resamples, seed, min_seeds
+        self.may_leave_out = tuple(may_leave_out)
 
     def _seeds(self, method: str, scenario: str) -> list[dict]:
         runs = [run for run in self._records.get((method, scenario), ()) if run]
         if len(runs) < self.min_seeds:
             raise Missing(f"{len(runs)} training seed(s) of {_name(method)} on {scenario}; "
-                          f"a seed-level estimate needs {self.min_seeds}")
+                          f"a seed-level estimate needs {self.min_seeds}", method)
         return [{r.case: r for r in run} for run in runs]
 
     def _arrays(self, scenario: str, *methods: str) -> list[list[CaseArrays]]:
@@ -365,11 +384,11 @@ def numeric_gap(src, e: Estimate, claimed: float, kind: str, digits: int, unit: 
 # -- the claims -----------------------------------------------------------------------------
 
 def _best(src, scenario, others):
-    return better_in(src, "her-drl", others, scenario, NON_TIME_METRICS)
+    return better_in(src, "her-drl", _others(src, others), scenario, NON_TIME_METRICS)
 
 
 def _at_gap(src, scenario, others, claimed):
-    times = {m: src.value(m, scenario, "nav_time") for m in others}
+    times = {m: src.value(m, scenario, "nav_time") for m in _others(src, others)}
     fastest = min(times, key=times.get)
     e = src.diff("her-drl", fastest, scenario, "nav_time")
     return numeric_gap(src, e, claimed, "equal", 3, "s",
@@ -377,7 +396,8 @@ def _at_gap(src, scenario, others, claimed):
 
 
 def _dr_reduction(src, scenario, claimed):
-    red = {b: src.reduction("her-drl", b, scenario, "danger_frequency") for b in BASELINES}
+    red = {b: src.reduction("her-drl", b, scenario, "danger_frequency")
+           for b in _others(src, BASELINES)}
     least = min(red, key=lambda b: red[b].value)
     return numeric_gap(src, red[least], claimed, "at least", 1, "%",
                        f"smallest reduction vs the baselines ({_name(least)})")
@@ -385,7 +405,7 @@ def _dr_reduction(src, scenario, claimed):
 
 def _decline(src):
     verdicts, parts = [], []
-    for method in TABLE_II_METHODS:
+    for method in _others(src, TABLE_II_METHODS):
         steps, rises = 0, []
         for series in SERIES:
             total = src.step(method, series[0], series[-1], "success_rate")
@@ -444,7 +464,7 @@ def _smoothest(src, scenario, others):
     verdicts, parts = [], []
     for field, unit in SMOOTHNESS.items():
         worse = []
-        for b in others:
+        for b in _others(src, others):
             e = src.smooth_diff("her-drl", b, scenario, field)
             v = _direction(e, want_positive=False)
             if field == "heading_change":
@@ -510,10 +530,27 @@ NEEDED: tuple[tuple[str, str], ...] = tuple(
 
 
 def check(claim: Claim, source) -> Finding:
-    try:
-        return claim.check(source)
-    except Missing as why:
-        return Finding(NOT_EVALUATED, str(why))
+    """The claim's finding from `source`. Where a method the source may leave out has no
+    result there, the claim is checked again without it (the verdict and text say which);
+    any other missing result makes it `not evaluated`."""
+    left_out: list[str] = []
+    while True:
+        view = source
+        if left_out:
+            view = copy.copy(source)
+            view.left_out = frozenset(left_out)
+        try:
+            found = claim.check(view)
+        except Missing as why:
+            if why.method in getattr(source, "may_leave_out", ()) and why.method not in left_out:
+                left_out.append(why.method)
+                continue
+            return Finding(NOT_EVALUATED, str(why))
+        if not left_out:
+            return found
+        names = " and ".join(_name(m) for m in left_out)
+        return Finding(f"{found.verdict} without {names}",
+                       f"{found.text}; {names} left out: no result yet")
 
 
 @dataclass(frozen=True)
