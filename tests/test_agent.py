@@ -128,3 +128,56 @@ def test_near_ties_of_a_compiled_forward_are_settled_by_torchs_layers():
     far.tie_margin = 2e-5
     np.testing.assert_array_equal(far.act(state, look), [1, 1, 5])
     assert far.torch_rechecks == 0
+
+
+def test_finished_environments_are_not_computed():
+    """`active` leaves the finished environments out of the forward pass; the active ones'
+    values are the full batch's, the others' are their rewards alone."""
+    from herdrl.models import build_model
+    from herdrl.policies.value_policy import value_policy_for
+
+    torch.manual_seed(0)
+    model = build_model("hor-drl", "multi", 5, 2)
+    env = VecCrowdEnv(5, "5H2O")
+    env.reset(range(5), phase="test")
+    policy = value_policy_for(model, "hor-drl", "multi", "paper")
+    state, look = env.observe(), env.lookahead()
+    full = policy.values(state, look)
+    active = np.array([True, False, True, True, False])
+    seen = []
+    policy.model = lambda x: (seen.append(x.shape[0]), model(x))[1]
+    part = policy.values(state, look, active)
+    assert seen == [3 * 81]  # three environments x 81 actions, not five
+    torch.testing.assert_close(part[active], full[active], rtol=1e-6, atol=1e-6)
+    rewards = torch.from_numpy(look.outcome.reward.astype(np.float32))
+    assert torch.equal(part[~active], rewards[~active])
+
+
+def test_skipping_finished_environments_changes_no_episode():
+    """run_episodes(skip_finished=True) passes `active`: the same records as a policy that
+    computes every environment at every step, with fewer rows computed."""
+    from herdrl.models import build_model
+    from herdrl.policies.value_policy import value_policy_for
+    from herdrl.sim.rollout import run_episodes
+
+    torch.manual_seed(1)
+    model = build_model("her-drl", "multi", 3, 1)
+    rows = {"skip": 0, "all": 0}
+
+    class Counting(torch.nn.Module):
+        def __init__(self, key):
+            super().__init__()
+            self.key = key
+
+        def forward(self, x):
+            rows[self.key] += x.shape[0]
+            return model(x)
+
+    skip = value_policy_for(Counting("skip"), "her-drl", "multi", "paper")
+    every = value_policy_for(Counting("all"), "her-drl", "multi", "paper")
+    every_act = every.act
+    every.act = lambda state, look, active=None: every_act(state, look)  # ignores `active`
+    a = run_episodes(skip, "3H1O", range(7), num_envs=4, progress=False, skip_finished=True)
+    b = run_episodes(every, "3H1O", range(7), num_envs=4, progress=False, skip_finished=True)
+    assert [r.__dict__ for r in a] == [r.__dict__ for r in b]
+    assert rows["skip"] < rows["all"]

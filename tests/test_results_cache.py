@@ -59,6 +59,7 @@ def test_compute_then_cache_then_subset(dirs):
     meta = json.loads(first.path.with_suffix(".json").read_text())
     assert meta["cache_key"]["cases"] == 4 and meta["profile"] == "paper"
     assert meta["rebuilt_for"] is None and meta["checkpoint_sha256_16"] == known.sha
+    assert meta["skip_finished"] is False  # deterministic: the committed entries' batches
     again = rc.lookup(known, EvalSettings.of("5H2O", cases=4))
     assert again.origin == "cache" and again.summary == first.summary
     # the log says how this call got it; tables say where it is, the same both times
@@ -95,6 +96,7 @@ def test_the_authors_st2_is_cached_under_its_dropout_masks(dirs, tmp_path):
     assert first.origin == "computed" and first.key.dropout == "hashed"
     assert first.path.name.endswith("_seed0_envs2_hashed.csv")
     assert first.meta["dropout_masks"] == "hashed"
+    assert first.meta["skip_finished"] is True  # a draw anyway: finished envs not computed
     again = rc.lookup(path, settings, num_envs=2)
     assert again.origin == "cache" and again.records == first.records
     other = rc.lookup(path, settings, num_envs=2, torch_seed=1)

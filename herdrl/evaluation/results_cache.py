@@ -401,10 +401,14 @@ def _compute(path: Path, key: CacheKey, settings: EvalSettings, directory: Path,
                            f"policy draws {loaded.dropout_masks!r}")
     cfg = settings.config()
     generate_case(settings.scenario, case_seed(settings.phase, settings.first), cfg)
+    # a stochastic policy's entry is one draw anyway: it computes only the environments still
+    # running (run_episodes' skip_finished, ~38 % fewer forwards for 100 cases on 64
+    # environments); a deterministic one keeps the batches that made the committed entries
+    skip = key.dropout == STOCHASTIC_MASKS
     start = time.perf_counter()
     records = run_episodes(policy, settings.scenario, settings.case_ids, phase=settings.phase,
                            num_envs=num_envs, config=cfg, orca_backend=settings.backend,
-                           progress=progress)
+                           progress=progress, skip_finished=skip)
     seconds = time.perf_counter() - start
     trained = str(loaded.trained_on)
     info = {"policy": policy.name, "scenario": key.scenario, "phase": key.phase,
@@ -413,7 +417,8 @@ def _compute(path: Path, key: CacheKey, settings: EvalSettings, directory: Path,
             "checkpoint_sha256_16": key.checkpoint, "checkpoint_index_key": ikey,
             "method": meta["method"], "variant": meta["variant"], "profile": key.profile,
             "checkpoint_source": scrub(meta.get("source")), "torch_seed": torch_seed,
-            "num_envs": num_envs, "dropout_masks": loaded.dropout_masks, "trained_on": trained,
+            "num_envs": num_envs, "dropout_masks": loaded.dropout_masks,
+            "skip_finished": skip, "trained_on": trained,
             "rebuilt_for": loaded.rebuilt_for, "wall_time_s": seconds,
             "evaluated_at": datetime.now(UTC).isoformat(timespec="seconds"),
             "cache_key": asdict(key)}

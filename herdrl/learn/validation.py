@@ -62,7 +62,7 @@ def validation_summary(cfg: TrainConfig, state_dict: dict) -> dict:
     model.eval()
     records = run_episodes(acting_policy(cfg, model), sc, range(cfg.val_cases),
                            phase="val", num_envs=min(100, cfg.val_cases), config=cfg.env,
-                           progress=False)
+                           progress=False, skip_finished=True)
     return summarize(records, cfg.env)
 
 

@@ -29,7 +29,9 @@ class OrcaRobotPolicy:
     def reset(self, env_ids) -> None:
         """Stateless: nothing to forget between episodes."""
 
-    def act(self, state: JointState, lookahead: Lookahead | None = None) -> np.ndarray:
+    def act(self, state: JointState, lookahead: Lookahead | None = None,
+            active: np.ndarray | None = None) -> np.ndarray:
+        """(E, 2) velocities of every environment (`active` is not needed: ORCA is cheap)."""
         cfg = self.config
         num_env, num_agents = state.agent_pos.shape[0], state.agent_pos.shape[1] + 1
         pos = np.concatenate([state.robot_pos[:, None], state.agent_pos], axis=1)

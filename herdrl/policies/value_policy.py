@@ -54,13 +54,24 @@ class ValuePolicy:
         """(E, A, ...) network input of every candidate next state: rows (E, A, M, D)."""
         return lookahead_rows(state, look, self.spec)
 
-    def values(self, state: JointState, look: Lookahead) -> torch.Tensor:
-        """(E, A) action values Q = r + discount * V(s')."""
+    def values(self, state: JointState, look: Lookahead,
+               active: np.ndarray | None = None) -> torch.Tensor:
+        """(E, A) action values Q = r + discount * V(s'). With `active` (E,) bool, V is
+        computed for those environments only; the others' Q are their rewards alone."""
         rows = self.model_inputs(state, look)
+        rewards = torch.from_numpy(look.outcome.reward.astype(np.float32))
+        if active is None or bool(np.all(active)):
+            return self._values(rows, rewards)
+        q = rewards.clone()
+        ids = torch.from_numpy(np.flatnonzero(active))
+        if ids.numel():
+            q[ids] = self._values(rows[ids], rewards[ids])
+        return q
+
+    def _values(self, rows: torch.Tensor, rewards: torch.Tensor) -> torch.Tensor:
         num_env, num_act = rows.shape[:2]
         with torch.no_grad():
             v = self.model(rows.reshape(num_env * num_act, *rows.shape[2:]))
-        rewards = torch.from_numpy(look.outcome.reward.astype(np.float32))
         q = rewards + v.reshape(num_env, num_act) * self.discount
         if self.tie_margin is not None and getattr(self.model, "compiled_inference", False) \
                 and num_act > 1:
@@ -77,10 +88,13 @@ class ValuePolicy:
                 q[close] = rewards[close] + v.reshape(-1, num_act) * self.discount
         return q
 
-    def act(self, state: JointState, look: Lookahead | None) -> np.ndarray:
+    def act(self, state: JointState, look: Lookahead | None,
+            active: np.ndarray | None = None) -> np.ndarray:
+        """Greedy action ids (E,); `active`: see `values` (an inactive environment's id is
+        the best reward's, and it is ignored by the environment)."""
         if look is None:
             raise ValueError(f"{self.name} needs the environment's lookahead()")
-        q = self.values(state, look)
+        q = self.values(state, look, active)
         self.last_values = q
         actions = q.argmax(dim=1).numpy().astype(np.int64)
         if self.epsilon > 0:

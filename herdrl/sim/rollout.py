@@ -1,8 +1,10 @@
 """The episode loop: run a policy on fixed cases with many environments at once.
 
 A policy is any object with `name`, `needs_lookahead`, `reset(env_ids)` and
-`act(state: JointState, lookahead: Lookahead | None) -> actions` (integer ids (E,) or
-velocities (E, 2)). Policies never call the environment.
+`act(state: JointState, lookahead: Lookahead | None, active=None) -> actions` (integer ids
+(E,) or velocities (E, 2)). `active` (E,) bool, if given, marks the environments whose episode
+is still running: the others' actions are ignored, so the policy need not compute them.
+Policies never call the environment.
 
 This is the only loop that runs evaluation episodes: evaluations, the trainer's validation,
 the rerun replays (herdrl.repro.replays) and Figure 5's trajectories (herdrl.repro.trajectories)
@@ -30,7 +32,8 @@ class Policy(Protocol):
 
     def reset(self, env_ids) -> None: ...
 
-    def act(self, state: JointState, lookahead: Lookahead | None) -> np.ndarray: ...
+    def act(self, state: JointState, lookahead: Lookahead | None,
+            active: np.ndarray | None = None) -> np.ndarray: ...
 
 
 @dataclass(frozen=True)
@@ -56,13 +59,23 @@ def run_episodes(policy: Policy, scenario: Scenario | str, case_ids, *, phase: s
                  num_envs: int = 64, config: EnvConfig | None = None,
                  orca_backend: str = "numba", progress: bool = True,
                  on_start: OnStart | None = None,
-                 on_step: OnStep | None = None) -> list[EpisodeRecord]:
+                 on_step: OnStep | None = None,
+                 skip_finished: bool = False) -> list[EpisodeRecord]:
     """Run one episode per case id; returns records in case-id order.
 
     Case k runs from seed case_seed(phase, k); the first `num_envs` cases start together and
     each finished environment is reset for the next pending case. Every step is
     lookahead (value policies only) -> act -> step -> record. on_start(env, env_ids) is called
-    after each reset (the initial states), on_step(Step) after each step."""
+    after each reset (the initial states), on_step(Step) after each step.
+
+    skip_finished: pass the policy `active`, so that it computes only the environments still
+    running. Once no case is left to start, the finished ones wait for the last: with 100 cases
+    on 100 environments (the trainer's validation) that is 33-52 % of the environment-steps of
+    a trained policy, with 1000 cases on 64 environments 3-5 %. Off by default: a smaller batch
+    can round a value differently in its last bit, and that can settle an exact tie between
+    two actions the other way (with it on, the released LM-SARL's cases 603 (5H2O) and 909 (5H)
+    of 1000 ended otherwise), so test evaluations keep the batches that made the committed
+    results."""
     cfg = config or EnvConfig()
     case_ids = [int(c) for c in case_ids]
     if not case_ids:
@@ -85,7 +98,9 @@ def run_episodes(policy: Policy, scenario: Scenario | str, case_ids, *, phase: s
                disable=not progress, leave=False)
     while len(records) < len(case_ids):
         lookahead = env.lookahead() if policy.needs_lookahead else None
-        actions = policy.act(env.observe(), lookahead)
+        state = env.observe()
+        actions = (policy.act(state, lookahead, active=~env.done) if skip_finished
+                   else policy.act(state, lookahead))
         result = env.step(actions)
         finished = recorder.add_step(result)
         if on_step is not None:
