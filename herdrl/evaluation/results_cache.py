@@ -402,7 +402,7 @@ def _compute(path: Path, key: CacheKey, settings: EvalSettings, directory: Path,
     cfg = settings.config()
     generate_case(settings.scenario, case_seed(settings.phase, settings.first), cfg)
     # a stochastic policy's entry is one draw anyway: it computes only the environments still
-    # running (run_episodes' skip_finished, ~38 % fewer forwards for 100 cases on 64
+    # running (run_episodes' skip_finished, 27-38 % fewer forwards for 100 cases on 64
     # environments); a deterministic one keeps the batches that made the committed entries
     skip = key.dropout == STOCHASTIC_MASKS
     start = time.perf_counter()
