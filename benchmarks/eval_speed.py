@@ -1,7 +1,7 @@
 """Evaluation time of every released checkpoint, per 1000 test cases.
 
     OMP_NUM_THREADS=1 OMP_WAIT_POLICY=PASSIVE python benchmarks/eval_speed.py [--cases 100]
-        [--methods lm-sarl st2 ...] [--variants single multi]
+        [--methods lm-sarl st2 ...] [--variants single multi] [--threads 1 2]
 
 For each of the authors' checkpoints imported by `python -m herdrl import-authors` (under
 data/checkpoints/authors/), after a one-case warm-up, runs the first `--cases` test cases on the checkpoint's own
@@ -15,7 +15,9 @@ masks: the same dropout with other random draws, so the two rows' outcomes diffe
 For LM-SARL and GAT-DRL it times both forwards side by side: torch's layers
 (load_policy(..., compiled=False)) and evaluation's default, the compiled float32 forward with
 near-ties settled by torch's layers, and says whether the two gave the same outcome in every
-case and how many environment-steps were recomputed with torch.
+case and how many environment-steps were recomputed with torch. The compiled forward runs once
+per `--threads` count (default 1 and 2: its chunks shared out among that many threads); each
+row after the first says whether its outcomes equal the one-thread row's.
 """
 from __future__ import annotations
 
@@ -44,9 +46,13 @@ def main() -> None:
                         help="cases for ST2, ~100x slower per case (default 20)")
     parser.add_argument("--methods", nargs="+", default=None)
     parser.add_argument("--variants", nargs="+", default=["multi", "single"])
+    parser.add_argument("--threads", nargs="+", type=int, default=[1, 2],
+                        help="thread counts for the compiled forward (default 1 2)")
     args = parser.parse_args()
     if not (1 <= args.cases <= 1000 and 1 <= args.st2_cases <= 1000):
         parser.error("--cases and --st2-cases must be in 1..1000")
+    if min(args.threads) < 1:
+        parser.error("--threads must be >= 1")
     torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
     print(f"{'checkpoint':28s} {'scenario':8s} {'forward':8s} {'cases':>5s} {'wall s':>7s} "
           f"{'s / 1000 cases':>14s}  notes")
@@ -60,10 +66,13 @@ def main() -> None:
             continue
         scenario = TRAIN_SCENARIO[variant]
         cases = args.st2_cases if method == "st2" else args.cases
-        forwards = ["torch", "compiled"] if method in FASTER_INFERENCE else ["torch"]
+        forwards = [("torch", 1)]
+        if method in FASTER_INFERENCE:
+            forwards += [("compiled", t) for t in args.threads]
         outcomes = {}
-        for forward in forwards:
-            loaded = load_policy(path, scenario, compiled=(forward == "compiled"))
+        for forward, threads in forwards:
+            loaded = load_policy(path, scenario, compiled=(forward == "compiled"),
+                                 threads=threads)
             policy = loaded.policy
             run_episodes(policy, scenario, range(1), phase="test", num_envs=1,
                          config=EnvConfig(), progress=False)  # warm-up: compilation, first calls
@@ -73,9 +82,13 @@ def main() -> None:
             records = run_episodes(policy, scenario, range(cases), phase="test", num_envs=64,
                                    config=EnvConfig(), progress=False)
             wall = time.perf_counter() - start
-            outcomes[forward] = [(r.status, r.steps, r.total_reward) for r in records]
+            outcomes.setdefault(forward, [(r.status, r.steps, r.total_reward) for r in records])
+            same_as_one = outcomes[forward] == [(r.status, r.steps, r.total_reward)
+                                                for r in records]
             note = ""
-            if forward == "compiled" and loaded.dropout_masks:  # the authors' ST2
+            if forward == "compiled" and (forward, threads) != forwards[1]:
+                note = f"same outcomes as the first compiled row: {'yes' if same_as_one else 'NO'}"
+            elif forward == "compiled" and loaded.dropout_masks:  # the authors' ST2
                 note = (f"dropout masks {loaded.dropout_masks} (torch's row: torch's masks): "
                         f"other draws, so other outcomes; SR "
                         f"{sum(o[0] == 'success' for o in outcomes['torch']) / cases:.2f} "
@@ -86,7 +99,8 @@ def main() -> None:
                 steps = sum(r.steps for r in records)
                 note = (f"same outcomes as torch's: {'yes' if same else 'NO'}; "
                         f"{policy.torch_rechecks} of ~{steps} env-steps settled by torch")
-            print(f"{variant + '/' + folder:28s} {scenario:8s} {forward:8s} {cases:5d} "
+            label = forward if forward == "torch" else f"comp x{threads}"
+            print(f"{variant + '/' + folder:28s} {scenario:8s} {label:8s} {cases:5d} "
                   f"{wall:7.1f} {wall * 1000 / cases:14.0f}  {note}", flush=True)
 
 

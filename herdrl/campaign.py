@@ -57,6 +57,7 @@ from herdrl.policies.profiles import PROFILES
 from herdrl.sim.config import HUMANS_AFTER_GOAL_CHOICES, Scenario
 from herdrl.sim.settings import EvalSettings
 from herdrl.util.atomic import FolderBusy, folder_locked, lock_folder
+from herdrl.util.cores import available_cores
 
 ROOT = registry.ROOT
 TABLE2_SCENARIOS = ("5H3O", "5H4O", "5H5O", "6H2O", "7H2O", "8H2O")
@@ -408,8 +409,9 @@ def missing_evaluations(run: Run, evaluation: Evaluation) -> list[EvalSettings]:
     return missing
 
 
-def evaluate_run(run: Run, evaluation: Evaluation, log=print) -> int:
-    """Evaluate a finished run's best.pt into the results cache; returns how many evaluations
+def evaluate_run(run: Run, evaluation: Evaluation, log=print, threads: int | None = None) -> int:
+    """Evaluate a finished run's best.pt into the results cache, the compiled forward on
+    `threads` threads (None: every core this process may use); returns how many evaluations
     were computed now (the others were cached)."""
     from herdrl.evaluation import results_cache as rc
 
@@ -417,7 +419,7 @@ def evaluate_run(run: Run, evaluation: Evaluation, log=print) -> int:
     for target in evaluation.targets(run):
         scenario, setting, cases = target.scenario, target.humans_after_goal, target.cases
         try:
-            res = rc.lookup(_checkpoint(run), target)
+            res = rc.lookup(_checkpoint(run), target, threads=threads)
         except ValueError as err:
             log(f"{run.name} on {scenario} ({setting}): not evaluated: {err}")
             continue
@@ -445,9 +447,9 @@ def evaluate_finished(plan: Plan, evaluation: Evaluation, log=print) -> int:
 
 # -- one job --------------------------------------------------------------------------------
 
-def execute(run: Run, evaluation: Evaluation, log=print) -> dict:
-    """Train `run` to the end (resuming its last.pt) and evaluate it, holding its folder's
-    lock throughout. Another process holding it: outcome "busy". Training runs in this
+def execute(run: Run, evaluation: Evaluation, log=print, eval_threads: int = 1) -> dict:
+    """Train `run` to the end (resuming its last.pt) and evaluate it (on `eval_threads`
+    threads), holding its folder's lock throughout. Another process holding it: outcome "busy". Training runs in this
     process, through the command line (`python -m herdrl train ... --resume`): a job is one
     process (and the trainer's validation child), which dies whole when it is killed."""
     from herdrl.cli import main as herdrl_main
@@ -475,7 +477,7 @@ def execute(run: Run, evaluation: Evaluation, log=print) -> dict:
                            f"exit status {code}")
                 raise RuntimeError(f"{run.name}: training failed: {why}")
             outcome = "trained"
-        computed = evaluate_run(run, evaluation, log)
+        computed = evaluate_run(run, evaluation, log, threads=eval_threads)
     finally:
         if fd is not None:
             os.close(fd)
@@ -508,8 +510,9 @@ class RunJob(_JobBase):
     """The submitit job of one run: `execute` (requeued on SLURM after a timeout or a
     preemption; the requeued job resumes the run from last.pt)."""
 
-    def __call__(self, run: Run, evaluation: Evaluation) -> dict:
-        return execute(run, evaluation, log=lambda text: print(text, flush=True))
+    def __call__(self, run: Run, evaluation: Evaluation, eval_threads: int = 1) -> dict:
+        return execute(run, evaluation, log=lambda text: print(text, flush=True),
+                       eval_threads=eval_threads)
 
 
 # -- executors ------------------------------------------------------------------------------
@@ -738,6 +741,9 @@ def run_campaign(plan: Plan, *, workers: int = 2, cluster: str = "auto",
                          "executor's jobs need the campaign running)")
     say(f"submitit {executor.cluster} executor, at most {workers} at a time; job logs in "
         f"{folder}")
+    # a finished run's evaluation shares out its forward among the cores left to its job
+    eval_threads = max(1, available_cores() // workers)
+    slurm_cpus = int((slurm or Slurm()).cpus)
     queue, active, elsewhere, failed = deque(todo), {}, [], []
     if executor.cluster == "slurm":
         for run in list(queue):
@@ -765,7 +771,8 @@ def run_campaign(plan: Plan, *, workers: int = 2, cluster: str = "auto",
                 batch = list(queue)
                 queue.clear()
                 with executor.batch():
-                    jobs = [executor.submit(RunJob(), r, evaluation) for r in batch]
+                    jobs = [executor.submit(RunJob(), r, evaluation, slurm_cpus)
+                            for r in batch]
                 for run, job in zip(batch, jobs):
                     active[run] = job
                     say(f"submitted {run.name}: job {job.job_id}")
@@ -782,7 +789,7 @@ def run_campaign(plan: Plan, *, workers: int = 2, cluster: str = "auto",
                     say(f"{run.name}: held by another process; waiting for it")
                     continue
                 where = run_status(run, check_lock=False).describe()
-                job = active[run] = _submit(executor, folder, run, evaluation)
+                job = active[run] = _submit(executor, folder, run, evaluation, eval_threads)
                 say(f"started {run.name} ({where}): job {job.job_id}, log {job.paths.stdout}")
             for run, job in list(active.items()):
                 if not job.done():
@@ -913,11 +920,11 @@ def _stop_local_jobs(jobs: list, grace_s: float = 10.0) -> list[tuple[object, li
     return left
 
 
-def _submit(executor, folder: Path, run: Run, evaluation: Evaluation):
+def _submit(executor, folder: Path, run: Run, evaluation: Evaluation, eval_threads: int = 1):
     if executor.cluster != "local":
-        return executor.submit(RunJob(), run, evaluation)
+        return executor.submit(RunJob(), run, evaluation, eval_threads)
     with _StderrInto(Path(folder) / "controllers.log"):
-        return executor.submit(RunJob(), run, evaluation)
+        return executor.submit(RunJob(), run, evaluation, eval_threads)
 
 
 def _running(job) -> bool:

@@ -21,6 +21,7 @@ from pathlib import Path
 from herdrl.policies.profiles import PROFILES
 from herdrl.sim.config import HUMANS_AFTER_GOAL_CHOICES, EnvConfig, Scenario
 from herdrl.sim.scenarios import _CAPACITY, PHASES, case_seed, generate_case
+from herdrl.util.cores import available_cores
 
 POLICIES = ("orca",)
 
@@ -126,6 +127,10 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--humans-after-goal", choices=HUMANS_AFTER_GOAL_CHOICES,
                     default=EnvConfig.humans_after_goal)
     ev.add_argument("--num-envs", type=_positive, default=64)
+    ev.add_argument("--threads", type=_positive, default=None,
+                    help="threads sharing out the compiled forward of LM-SARL, GAT-DRL and ST2 "
+                         "(default: every core this process may use; the results are the same "
+                         "whatever the count)")
     ev.add_argument("--safety-space", type=_safety_space, default=0.2,
                     help="orca policy: extra clearance the robot keeps (m)")
     ev.add_argument("--out", help="per-case CSV, e.g. results/orca.csv (the .json with config "
@@ -361,7 +366,8 @@ def _make_policy(args, cfg):
     torch.set_num_threads(1)  # fastest on the 2-core project machines
     torch.manual_seed(args.torch_seed)
     try:  # --scenario None: the one it was trained on
-        loaded = load_policy(args.checkpoint, args.scenario, args.profile)
+        loaded = load_policy(args.checkpoint, args.scenario, args.profile,
+                             threads=args.threads or available_cores())
     except CannotRun:
         raise
     except (ValueError, FileNotFoundError) as exc:  # an unreadable file
@@ -372,6 +378,7 @@ def _make_policy(args, cfg):
                     "variant": meta["variant"], "profile": policy.spec.profile,
                     "checkpoint_source": meta.get("source"), "torch_seed": args.torch_seed,
                     "dropout_masks": loaded.dropout_masks, "trained_on": str(loaded.trained_on),
+                    "forward_threads": args.threads or available_cores(),
                     "rebuilt_for": loaded.rebuilt_for}
 
 

@@ -285,3 +285,21 @@ def test_a_blas_that_disagrees_with_torch_turns_the_compiled_steps_off(monkeypat
             CompiledValueNet(model)
     finally:
         compiled_step._blas_agrees.cache_clear()
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_values_shared_out_among_threads_are_the_same_bits(method):
+    model, _, flat, _ = _pair(method, "multi", 5, 2)
+    states, _ = _batch(model, 7, b=700)  # ~5 chunks of CHUNK_ROWS rows
+    one = CompiledValueNet(model, flat).value(states)
+    for threads in (2, 3):
+        got = CompiledValueNet(model, flat, threads=threads).value(states)
+        assert torch.equal(got, one), (method, threads)
+    model.__dict__.pop("_compiled_net", None)
+    assert use_compiled_inference(model, threads=2) == (method != "lstm-rl")
+    if method != "lstm-rl":
+        assert torch.equal(packed_value(model, states), one)
+    with pytest.raises(ValueError, match="threads must be an integer >= 1"):
+        CompiledValueNet(model, flat, threads=0)
+    with pytest.raises(ValueError, match="threads must be an integer >= 1"):
+        use_compiled_inference(model, threads=1.5)

@@ -154,3 +154,21 @@ def test_vector_erf_and_exp_match_libm():
     vexp_(e, s)
     want = np.exp(y.astype(np.float64))
     assert (np.abs(e - want) / want).max() <= 1e-6
+
+
+@pytest.mark.parametrize("authors", ATTENTIONS, ids=ATTENTION_IDS)
+def test_values_shared_out_among_threads_draw_the_masks_of_one_call(authors):
+    model, _, flat, _ = _pair("multi", 5, 2, authors=authors)
+    states, _ = _batch(model, 7, b=150)  # 4 parts of 48 samples with 3 threads, 2 of 96 with 2
+    for train in (True, False):
+        model.train(train)
+        torch.manual_seed(5)
+        one = CompiledValueNet(model, flat).value(states)
+        for threads in (2, 3):
+            torch.manual_seed(5)
+            got = CompiledValueNet(model, flat, threads=threads).value(states)
+            assert torch.equal(got, one), (train, threads)
+    model.train()  # the masks differ between samples: the parts did not reuse one offset
+    torch.manual_seed(5)
+    twice = CompiledValueNet(model, flat, threads=2).value(torch.cat([states[:96]] * 2))
+    assert not torch.equal(twice[:96], twice[96:])

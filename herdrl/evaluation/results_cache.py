@@ -49,6 +49,7 @@ from herdrl.sim.config import Scenario
 from herdrl.sim.metrics import EpisodeRecord, summarize
 from herdrl.sim.settings import EvalSettings
 from herdrl.util.atomic import atomic_write, atomic_write_text
+from herdrl.util.cores import available_cores, check_threads
 from herdrl.util.paths import portable_path, scrub
 
 DEFAULT_CACHE_DIR = ROOT / "data" / "results" / "cache"
@@ -381,7 +382,8 @@ def _find_entry(directories, key: CacheKey):
 
 
 def _compute(path: Path, key: CacheKey, settings: EvalSettings, directory: Path,
-             ikey: str | None, progress: bool, num_envs: int, torch_seed: int) -> Result:
+             ikey: str | None, progress: bool, num_envs: int, torch_seed: int,
+             threads: int) -> Result:
     import torch
 
     from herdrl.evaluation.evaluate import write_results
@@ -393,7 +395,7 @@ def _compute(path: Path, key: CacheKey, settings: EvalSettings, directory: Path,
     git_revision()  # the code version loaded now is what the result file names
     torch.set_num_threads(1)
     torch.manual_seed(torch_seed)
-    loaded = load_policy(path, settings.scenario, key.profile)
+    loaded = load_policy(path, settings.scenario, key.profile, threads=threads)
     policy, meta = loaded.policy, loaded.meta
     masks = key.dropout or ("torch" if key.torch_seed is not None else None)
     if loaded.dropout_masks != masks:
@@ -418,7 +420,7 @@ def _compute(path: Path, key: CacheKey, settings: EvalSettings, directory: Path,
             "method": meta["method"], "variant": meta["variant"], "profile": key.profile,
             "checkpoint_source": scrub(meta.get("source")), "torch_seed": torch_seed,
             "num_envs": num_envs, "dropout_masks": loaded.dropout_masks,
-            "skip_finished": skip, "trained_on": trained,
+            "skip_finished": skip, "forward_threads": threads, "trained_on": trained,
             "rebuilt_for": loaded.rebuilt_for, "wall_time_s": seconds,
             "evaluated_at": datetime.now(UTC).isoformat(timespec="seconds"),
             "cache_key": asdict(key)}
@@ -455,13 +457,15 @@ def _resolve(checkpoint) -> tuple[Path | None, str | None, str, dict]:
 
 def lookup(checkpoint, settings: EvalSettings, *, profile: str | None = None,
            num_envs: int = NUM_ENVS, torch_seed: int = 0, compute: bool = True,
-           progress: bool = False) -> Result:
+           progress: bool = False, threads: int | None = None) -> Result:
     """The evaluation of `checkpoint` (a path, registry.CheckpointRef or Known) under
     `settings` (EvalSettings: scenario, humans-after-goal rule, backend, case range) with
     `profile` (default: the checkpoint's), from the cache when an entry covers it, else
     computed now and cached (compute=True and the checkpoint file is here). Raises
     NotAvailable naming the command that produces a checkpoint, or ValueError for a
-    checkpoint that cannot run the scenario."""
+    checkpoint that cannot run the scenario. `threads` (None: every core this process may
+    use) share out the compiled forward of a computation; the result is the same whatever
+    the count."""
     if not isinstance(settings, EvalSettings):
         raise TypeError(f"lookup takes EvalSettings, got {settings!r}: e.g. "
                         f"EvalSettings.of('5H2O', cases=100), or evaluate_cached(checkpoint, "
@@ -501,19 +505,21 @@ def lookup(checkpoint, settings: EvalSettings, *, profile: str | None = None,
                            f"checkpoint file is not here; produce it with: {hint}")
     if not compute:
         raise NotComputed(f"{what}: not in the cache ({key.stem}) and compute=False")
+    threads = available_cores() if threads is None else check_threads(threads)
     return _compute(path, key, settings, directory, ikey, progress, int(num_envs),
-                    int(torch_seed))
+                    int(torch_seed), threads)
 
 
 def evaluate_cached(checkpoint, scenario: str | Scenario, *, profile: str | None = None,
                     num_envs: int = NUM_ENVS, torch_seed: int = 0, compute: bool = True,
-                    progress: bool = False, **settings) -> tuple[dict, Path]:
+                    progress: bool = False, threads: int | None = None,
+                    **settings) -> tuple[dict, Path]:
     """(summary, per-case CSV path) of `lookup` under EvalSettings.of(scenario, **settings)
     (humans_after_goal, backend, phase, first, cases by keyword); the keyword form for
     scripts and notebooks."""
     result = lookup(checkpoint, EvalSettings.of(scenario, **settings), profile=profile,
                     num_envs=num_envs, torch_seed=torch_seed, compute=compute,
-                    progress=progress)
+                    progress=progress, threads=threads)
     return result.summary, result.path
 
 

@@ -13,6 +13,7 @@ for bit.
 from __future__ import annotations
 
 import functools
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import torch
@@ -26,6 +27,7 @@ from herdrl.models.blas import (
     sgemm_agrees_with_torch,
 )
 from herdrl.models.common import check_rows
+from herdrl.util.cores import check_threads
 
 KERNELS = {"lm-sarl": lm_sarl_compiled, "lstm-rl": lstm_rl_compiled,
            "gat-drl": gat_drl_compiled, "st2": st2_compiled}
@@ -37,6 +39,13 @@ FASTER_INFERENCE = ("lm-sarl", "gat-drl", "st2")
 # many rows, so that the activations of a chunk stay in the L2 cache (LM-SARL 5H2O, 5184
 # samples: ~2x faster than one call)
 CHUNK_ROWS = 1024
+# ST2's forward runs this many samples per pass (st2_compiled.value's chunk)
+ST2_CHUNK = 48
+
+
+@functools.cache
+def _pool(threads: int) -> ThreadPoolExecutor:
+    return ThreadPoolExecutor(threads, thread_name_prefix="herdrl-forward")
 
 
 @functools.cache
@@ -75,7 +84,7 @@ class CompiledValueNet:
     docstring)."""
 
     def __init__(self, model: nn.Module, flat: torch.Tensor | None = None,
-                 precision: str = "float32"):
+                 precision: str = "float32", threads: int = 1):
         name = getattr(model, "name", type(model).__name__)
         if name not in KERNELS:
             raise ValueError(f"no compiled step for {name}; it exists for {sorted(KERNELS)}")
@@ -92,6 +101,7 @@ class CompiledValueNet:
             raise ValueError("bfloat16 products need MKL's gemm_bf16bf16f32_, which this torch "
                              "build does not export")
         self.model, self.kernel, self.precision = model, kernel, precision
+        self.threads = check_threads(threads)
         self.frames = getattr(kernel, "FRAMES", 1)  # ST2: (B, 3, N, D) stacks, with dropout
         self.layout = kernel.layout(model, parameter_spans(model), precision)
         self.P = flat.detach().numpy() if flat is not None else None
@@ -155,35 +165,52 @@ class CompiledValueNet:
         return self.step(torch.from_numpy(x), torch.from_numpy(y))
 
     def value(self, states: torch.Tensor, P: np.ndarray | None = None) -> torch.Tensor:
-        """V(states) (B,) with the weights P (default: the bound flat buffer)."""
+        """V(states) (B,) with the weights P (default: the bound flat buffer).
+
+        The batch runs in fixed chunks (activations stay in cache) whose boundaries depend on
+        the batch alone; with `threads` > 1 the chunks are shared out among that many threads
+        (the kernels release the GIL). Each chunk is computed as it would be alone, so the
+        values are the same bits whatever the thread count."""
         P = self.P if P is None else P
         x = self._rows(states)
         if x.shape[0] == 0:
             return torch.zeros(0)
-        if self.frames > 1:  # chunks itself, with the dropout masks one call would draw
-            drop, seeds = self._dropout_seeds()
-            return torch.from_numpy(self.kernel.value(x, P, *self.layout, drop=drop,
-                                                      seeds=seeds))
-        step = max(1, CHUNK_ROWS // max(1, x.shape[1]))
-        if x.shape[0] <= step:
-            return torch.from_numpy(self.kernel.value(x, P, *self.layout))
         out = np.empty(x.shape[0], np.float32)
-        for i in range(0, x.shape[0], step):  # each sample is independent: chunks stay in cache
-            out[i:i + step] = self.kernel.value(x[i:i + step], P, *self.layout)
+        if self.frames > 1:  # ST2 chunks itself; its masks are indexed by sample position
+            drop, seeds = self._dropout_seeds()
+            step = ST2_CHUNK * max(1, -(-x.shape[0] // (ST2_CHUNK * self.threads)))
+
+            def part(i):
+                out[i:i + step] = self.kernel.value(x[i:i + step], P, *self.layout, drop=drop,
+                                                    seeds=seeds, chunk=ST2_CHUNK, sample0=i)
+        else:
+            step = max(1, CHUNK_ROWS // max(1, x.shape[1]))
+
+            def part(i):
+                out[i:i + step] = self.kernel.value(x[i:i + step], P, *self.layout)
+        starts = range(0, x.shape[0], step)
+        if self.threads == 1 or len(starts) == 1:
+            for i in starts:
+                part(i)
+        else:
+            list(_pool(self.threads).map(part, starts))
         return torch.from_numpy(out)
 
 
 def use_compiled_inference(model: nn.Module, precision: str = "float32",
-                           methods=FASTER_INFERENCE) -> bool:
+                           methods=FASTER_INFERENCE, threads: int = 1) -> bool:
     """Let `model` compute V without gradients through the compiled forward if it is one of
     `methods` (default FASTER_INFERENCE: where that beats torch's forward, for the trainer's
     acting and for evaluation's 64 environments x 81 actions alike), with its products in
-    `precision`; returns whether it does. The trainer and load_policy (evaluation, float32,
-    near-ties settled by torch's layers) call it."""
+    `precision`, its chunks shared out among `threads` threads (the same values whatever
+    the count); returns whether it does. The trainer (one thread) and load_policy
+    (evaluation, float32, near-ties settled by torch's layers) call it."""
+    threads = check_threads(threads)
     if not (compiled_available(model) and model.name in methods):
         return False
     model.__dict__.pop("_compiled_net", None)
     model.__dict__["_compiled_precision"] = precision
+    model.__dict__["_compiled_threads"] = threads
     model.compiled_inference = True
     return True
 
@@ -195,6 +222,7 @@ def packed_value(model: nn.Module, states: torch.Tensor) -> torch.Tensor:
     net = model.__dict__.get("_compiled_net")
     if net is None:
         net = model.__dict__["_compiled_net"] = CompiledValueNet(
-            model, precision=model.__dict__.get("_compiled_precision", "float32"))
+            model, precision=model.__dict__.get("_compiled_precision", "float32"),
+            threads=model.__dict__.get("_compiled_threads", 1))
     flat = torch.cat([p.detach().reshape(-1) for p in model.parameters()])
     return net.value(states, flat.numpy())

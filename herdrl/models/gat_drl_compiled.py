@@ -174,7 +174,7 @@ def _forward(X, P, tab, nl, att, s):
     return (robot, others, nodes, h1, hid0, logit0, att0, q1, hid1, logit1, att1, head)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def value(X, P, tab, nl, att):
     s = _scratch()
     head = _forward(X, P, tab, nl, att, s)[-1]

@@ -107,7 +107,7 @@ def _forward(X, P, tab, nl, low, s):
     return enc, feat, m, a1, att, weight, head
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def value(X, P, tab, nl, low):
     s = _scratch()
     head = _forward(X, P, tab, nl, low, s)[-1]

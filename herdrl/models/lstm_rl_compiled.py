@@ -100,7 +100,7 @@ def _forward(X, P, tab, nl, lo, hidden, width, s):
     return enc, gates, cell, tanh_c, h, head
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def value(X, P, tab, nl, lo, hidden, width):
     s = _scratch()
     head = _forward(X, P, tab, nl, lo, hidden, width, s)[-1]

@@ -448,26 +448,29 @@ def _forward(X, P, lin, norms, threshold, scale, low, uniform, drop, seeds, samp
     return x0, emask, sp, tp, zin, h0, pre0, cdf0, pdf0, h1, pre1, cdf1, pdf1, v
 
 
-@njit(cache=True)
-def _value(X, P, lin, norms, threshold, scale, low, uniform, drop, seeds, chunk):
+@njit(cache=True, nogil=True)
+def _value(X, P, lin, norms, threshold, scale, low, uniform, drop, seeds, chunk, sample0):
     s = _scratch()
     b = X.shape[0]
     out = np.empty(b, np.float32)
     for i in range(0, b, chunk):
         j = min(b, i + chunk)
         v = _forward(np.ascontiguousarray(X[i:j]), P, lin, norms, threshold, scale, low,
-                     uniform, drop, seeds, i, s)[-1]
+                     uniform, drop, seeds, sample0 + i, s)[-1]
         out[i:j] = v
     return out
 
 
 def value(X, P, lin, norms, threshold, scale, low, uniform=False, drop=False, seeds=None,
-          chunk=48):
+          chunk=48, sample0=0):
     """V (B,) of frames X (B, 3, N, D), `chunk` samples per pass (activations stay in cache);
-    drop: training-mode dropout from `seeds` (9 uint64)."""
+    drop: training-mode dropout from `seeds` (9 uint64), the masks of sample k being those of
+    position sample0 + k in the whole batch (so a batch computed in parts, each part starting
+    at a multiple of `chunk`, gives the values of one call)."""
     if seeds is None:
         seeds = np.zeros(SEEDS, np.uint64)
-    return _value(X, P, lin, norms, threshold, scale, low, uniform, drop, seeds, chunk)
+    return _value(X, P, lin, norms, threshold, scale, low, uniform, drop, seeds, chunk,
+                  sample0)
 
 
 @njit(cache=True)

@@ -25,6 +25,7 @@ from herdrl.models.fast_dropout import use_fast_dropout
 from herdrl.policies.checkpoints import read_checkpoint
 from herdrl.policies.value_policy import ValuePolicy, value_policy_for
 from herdrl.sim.config import Scenario
+from herdrl.util.cores import check_threads
 
 
 # top-2 Q gaps below this are settled with torch's layers (ValuePolicy.tie_margin): twice
@@ -76,7 +77,7 @@ def _first_line(err: BaseException) -> str:
 
 def load_policy(checkpoint: Path | str, scenario: Scenario | str | None = None,
                 profile: str | None = None, *, what: str | None = None,
-                compiled: bool = True) -> LoadedPolicy:
+                compiled: bool = True, threads: int = 1) -> LoadedPolicy:
     """Load `checkpoint` (a herdrl .pt file) as the greedy value policy for `scenario` (None:
     the scenario it was trained on) with the observation `profile` (None: the checkpoint's).
 
@@ -89,6 +90,8 @@ def load_policy(checkpoint: Path | str, scenario: Scenario | str | None = None,
     fast_dropout's hash (seeded from torch's generator) instead of torch's Bernoulli sampler:
     the same dropout, other random draws (dropout_masks "hashed"; ~4x faster evaluation).
     False keeps torch's layers and torch's masks. Other methods always use torch's.
+    `threads`: how many threads share out the compiled forward's chunks (the values are the
+    same bits whatever the count; ~1.5-1.8x faster with 2 on a 2-core machine).
 
     See the module docstring for which counts a model can run. A file that is not a complete
     herdrl checkpoint, a variant that does not match the scenario, or weights that do not fit
@@ -96,6 +99,7 @@ def load_policy(checkpoint: Path | str, scenario: Scenario | str | None = None,
     for the last two); `what` names the checkpoint in those messages (default
     'checkpoint <path>').
     """
+    threads = check_threads(threads)
     path = Path(checkpoint)
     what = what or f"checkpoint {path}"
     payload = read_checkpoint(path)
@@ -129,9 +133,9 @@ def load_policy(checkpoint: Path | str, scenario: Scenario | str | None = None,
     masks = None
     if model.training:  # stochastic: a near-tie is settled by the draw, not by torch's layers
         masks = "torch"
-        if compiled and use_compiled_inference(model, "float32"):
+        if compiled and use_compiled_inference(model, "float32", threads=threads):
             use_fast_dropout(model)  # a forward with gradients (torch's layers) draws the same
             masks = "hashed"
-    elif compiled and use_compiled_inference(model, "float32"):
+    elif compiled and use_compiled_inference(model, "float32", threads=threads):
         policy.tie_margin = TIE_MARGIN
     return LoadedPolicy(policy, dict(meta), target, trained, rebuild, masks)

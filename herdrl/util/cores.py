@@ -1,0 +1,21 @@
+"""How many cores this process may use."""
+from __future__ import annotations
+
+import numbers
+import os
+
+
+def available_cores() -> int:
+    """The cores this process may run on: its CPU affinity (a SLURM job's allocation), else
+    the machine's count."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def check_threads(threads) -> int:
+    """`threads` as an int >= 1, or ValueError."""
+    if isinstance(threads, bool) or not isinstance(threads, numbers.Integral) or threads < 1:
+        raise ValueError(f"threads must be an integer >= 1, got {threads!r}")
+    return int(threads)
