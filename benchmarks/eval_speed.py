@@ -12,7 +12,7 @@ evaluate; its time is the one the ST2 target of the speed issue speaks of. Its t
 torch's own dropout masks, its compiled row (evaluation's default) fast_dropout's hashed
 masks: the same dropout with other random draws, so the two rows' outcomes differ by chance.
 
-For LM-SARL and GAT-DRL it times both forwards side by side: torch's layers
+For LM-SARL, GAT-DRL and LSTM-RL it times both forwards side by side: torch's layers
 (load_policy(..., compiled=False)) and evaluation's default, the compiled float32 forward with
 near-ties settled by torch's layers, and says whether the two gave the same outcome in every
 case and how many environment-steps were recomputed with torch. The compiled forward runs once
@@ -30,7 +30,7 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import torch
 
-from herdrl.models.compiled_step import FASTER_INFERENCE
+from herdrl.models.compiled_step import EVALUATION_COMPILED
 from herdrl.policies.authors import AUTHORS_MODELS
 from herdrl.policies.loader import load_policy
 from herdrl.policies.registry import authors_path
@@ -67,7 +67,7 @@ def main() -> None:
         scenario = TRAIN_SCENARIO[variant]
         cases = args.st2_cases if method == "st2" else args.cases
         forwards = [("torch", 1)]
-        if method in FASTER_INFERENCE:
+        if method in EVALUATION_COMPILED:
             forwards += [("compiled", t) for t in args.threads]
         outcomes = {}
         for forward, threads in forwards:

@@ -128,9 +128,9 @@ def build_parser() -> argparse.ArgumentParser:
                     default=EnvConfig.humans_after_goal)
     ev.add_argument("--num-envs", type=_positive, default=64)
     ev.add_argument("--threads", type=_positive, default=None,
-                    help="threads sharing out the compiled forward of LM-SARL, GAT-DRL and ST2 "
-                         "(default: every core this process may use; the results are the same "
-                         "whatever the count)")
+                    help="threads sharing out the compiled forward of LM-SARL, GAT-DRL, "
+                         "LSTM-RL and ST2 (default: every core this process may use; the "
+                         "results are the same whatever the count)")
     ev.add_argument("--safety-space", type=_safety_space, default=0.2,
                     help="orca policy: extra clearance the robot keeps (m)")
     ev.add_argument("--out", help="per-case CSV, e.g. results/orca.csv (the .json with config "

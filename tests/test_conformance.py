@@ -93,7 +93,7 @@ def test_nonstop_humans_outcomes(shared_dir, key):
         assert rec.total_reward == pytest.approx(r["total_reward"], abs=1e-4), (key, rec.case)
 
 
-COMPILED = [k for k in DETERMINISTIC if k.split("/")[1] in ("SARL", "GAT_DRL")]
+COMPILED = [k for k in DETERMINISTIC if k.split("/")[1] in ("SARL", "GAT_DRL", "LSTM_RL")]
 FOLDERS_CSV = Path(__file__).resolve().parents[1] / "data" / "results" / "authors_release"
 
 
@@ -105,13 +105,17 @@ def test_compiled_forward_keeps_the_released_outcomes(shared_dir, key):
     of the first 64 test cases, which torch's layers produced."""
     import csv
 
-    from herdrl.models.compiled_step import compiled_available, use_compiled_inference
+    from herdrl.models.compiled_step import (
+        EVALUATION_COMPILED,
+        compiled_available,
+        use_compiled_inference,
+    )
     from herdrl.policies.loader import TIE_MARGIN
 
     policy, scenario = authors_policy(shared_dir, key)
     if not compiled_available(policy.model):
         pytest.skip("this torch build's sgemm_ cannot serve the compiled forward")
-    assert use_compiled_inference(policy.model)
+    assert use_compiled_inference(policy.model, methods=EVALUATION_COMPILED, threads=2)
     policy.tie_margin = TIE_MARGIN
     records = run_episodes(policy, scenario, range(5), config=STOP, orca_backend="rvo2",
                            num_envs=5, progress=False)

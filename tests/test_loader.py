@@ -146,9 +146,8 @@ def test_compiled_forward_is_the_default_and_agrees_with_torch(tmp_path, method,
                                                                 humans, other):
     from herdrl.models.compiled_step import (
         CHUNK_ROWS,
-        FASTER_INFERENCE,
+        EVALUATION_COMPILED,
         compiled_available,
-        use_compiled_inference,
     )
 
     path, model = _save(tmp_path, method, variant, humans, other)
@@ -158,9 +157,8 @@ def test_compiled_forward_is_the_default_and_agrees_with_torch(tmp_path, method,
     fast = loaded.model
     slow = load_policy(path, compiled=False).policy.model
     assert not slow.compiled_inference
-    assert fast.compiled_inference == (method in FASTER_INFERENCE)  # LSTM-RL: torch's is faster
-    assert (loaded.tie_margin is not None) == (method in FASTER_INFERENCE)
-    use_compiled_inference(fast, methods=(method,))  # the compiled forward of all three
+    assert method in EVALUATION_COMPILED  # all three evaluate through the compiled forward
+    assert fast.compiled_inference and loaded.tie_margin is not None
     n = humans + other
     rows = torch.randn(3 * CHUNK_ROWS // n + 5, n, model.input_dim)  # several chunks
     with torch.no_grad():

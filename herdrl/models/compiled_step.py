@@ -35,6 +35,11 @@ KERNELS = {"lm-sarl": lm_sarl_compiled, "lstm-rl": lstm_rl_compiled,
 # evaluation (benchmarks/eval_speed.py); for LSTM-RL torch's vectorised sigmoid / tanh win
 # (evaluating the released multi-robot LSTM-RL took 60 s per 1000 cases compiled, 51 s torch)
 FASTER_INFERENCE = ("lm-sarl", "gat-drl", "st2")
+# evaluation (load_policy) runs every compiled model through its compiled forward: there it
+# wins for LSTM-RL too once its chunks are shared out among threads (released multi-robot
+# LSTM-RL on the AMD machine: torch 92, compiled 74 on 1 thread, 45 on 2, s per 1000 cases),
+# and near-ties are settled by torch's layers, so the choices are torch's either way
+EVALUATION_COMPILED = ("lm-sarl", "gat-drl", "lstm-rl", "st2")
 # value() runs a large batch (evaluation: 64 environments x 81 actions) in chunks of about this
 # many rows, so that the activations of a chunk stay in the L2 cache (LM-SARL 5H2O, 5184
 # samples: ~2x faster than one call)

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from herdrl.models import OPTIONS, POSITIONAL, build_model
-from herdrl.models.compiled_step import use_compiled_inference
+from herdrl.models.compiled_step import EVALUATION_COMPILED, use_compiled_inference
 from herdrl.models.fast_dropout import use_fast_dropout
 from herdrl.policies.checkpoints import read_checkpoint
 from herdrl.policies.value_policy import ValuePolicy, value_policy_for
@@ -81,9 +81,10 @@ def load_policy(checkpoint: Path | str, scenario: Scenario | str | None = None,
     """Load `checkpoint` (a herdrl .pt file) as the greedy value policy for `scenario` (None:
     the scenario it was trained on) with the observation `profile` (None: the checkpoint's).
 
-    `compiled` (default): LM-SARL, GAT-DRL and ST2 compute their values through the compiled
-    float32 forward (herdrl.models.compiled_step, ~2x faster evaluation than torch's layers,
-    benchmarks/eval_speed.py; it agrees with torch's to ~1e-5, tests/test_loader.py). For a
+    `compiled` (default): LM-SARL, GAT-DRL, LSTM-RL and ST2 compute their values through the
+    compiled float32 forward (herdrl.models.compiled_step.EVALUATION_COMPILED, 1.5-3x faster
+    evaluation than torch's layers on 2 threads, benchmarks/eval_speed.py; it agrees with
+    torch's to ~1e-5, tests/test_loader.py). For a
     deterministic policy the environments whose two best actions are within TIE_MARGIN are
     recomputed with torch's layers, so the choices are torch's (ValuePolicy.tie_margin). The
     authors' ST2, which keeps dropout on at test time, then draws its masks from
@@ -133,9 +134,11 @@ def load_policy(checkpoint: Path | str, scenario: Scenario | str | None = None,
     masks = None
     if model.training:  # stochastic: a near-tie is settled by the draw, not by torch's layers
         masks = "torch"
-        if compiled and use_compiled_inference(model, "float32", threads=threads):
+        if compiled and use_compiled_inference(model, "float32", EVALUATION_COMPILED,
+                                               threads=threads):
             use_fast_dropout(model)  # a forward with gradients (torch's layers) draws the same
             masks = "hashed"
-    elif compiled and use_compiled_inference(model, "float32", threads=threads):
+    elif compiled and use_compiled_inference(model, "float32", EVALUATION_COMPILED,
+                                             threads=threads):
         policy.tie_margin = TIE_MARGIN
     return LoadedPolicy(policy, dict(meta), target, trained, rebuild, masks)
