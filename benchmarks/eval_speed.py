@@ -48,6 +48,8 @@ def main() -> None:
     parser.add_argument("--variants", nargs="+", default=["multi", "single"])
     parser.add_argument("--threads", nargs="+", type=int, default=[1, 2],
                         help="thread counts for the compiled forward (default 1 2)")
+    parser.add_argument("--no-torch", action="store_true",
+                        help="skip torch's layers where a compiled forward exists")
     args = parser.parse_args()
     if not (1 <= args.cases <= 1000 and 1 <= args.st2_cases <= 1000):
         parser.error("--cases and --st2-cases must be in 1..1000")
@@ -68,7 +70,7 @@ def main() -> None:
         cases = args.st2_cases if method == "st2" else args.cases
         forwards = [("torch", 1)]
         if method in EVALUATION_COMPILED:
-            forwards += [("compiled", t) for t in args.threads]
+            forwards = forwards[args.no_torch:] + [("compiled", t) for t in args.threads]
         outcomes = {}
         for forward, threads in forwards:
             loaded = load_policy(path, scenario, compiled=(forward == "compiled"),
@@ -86,8 +88,10 @@ def main() -> None:
             same_as_one = outcomes[forward] == [(r.status, r.steps, r.total_reward)
                                                 for r in records]
             note = ""
-            if forward == "compiled" and (forward, threads) != forwards[1]:
+            if forward == "compiled" and (forward, threads) != forwards[-len(args.threads)]:
                 note = f"same outcomes as the first compiled row: {'yes' if same_as_one else 'NO'}"
+            elif forward == "compiled" and "torch" not in outcomes:
+                note = "torch's layers not run (--no-torch)"
             elif forward == "compiled" and loaded.dropout_masks:  # the authors' ST2
                 note = (f"dropout masks {loaded.dropout_masks} (torch's row: torch's masks): "
                         f"other draws, so other outcomes; SR "

@@ -167,3 +167,35 @@ def test_compiled_forward_is_the_default_and_agrees_with_torch(tmp_path, method,
     with torch.no_grad():  # a batch of one sample is not chunked
         assert torch.allclose(fast(rows[:1]), slow(rows[:1]), rtol=1e-4, atol=1e-5)
     assert fast(rows[:4]).requires_grad  # with gradients: torch's layers
+
+
+@pytest.mark.parametrize("method,variant,humans,other", [
+    ("her-drl", "multi", 5, 2), ("hor-drl", "single", 5, 0), ("her-drl-nocate", "multi", 20, 1)])
+def test_relational_evaluation_in_chunks_gives_one_calls_bits(tmp_path, method, variant,
+                                                               humans, other):
+    from herdrl.models.relational_fused import (
+        EVAL_CHUNK,
+        chunk_bounds,
+        chunks_exact,
+        fused_available,
+    )
+
+    assert chunk_bounds(2 * EVAL_CHUNK + 3) == [0, EVAL_CHUNK, 2 * EVAL_CHUNK + 3]
+    assert chunk_bounds(EVAL_CHUNK + 40) == [0, EVAL_CHUNK, EVAL_CHUNK + 40]
+    assert chunk_bounds(7) == [0, 7]
+
+    if not fused_available():
+        pytest.skip("the compiled HeR/HoR-DRL forward is off in this process")
+    path, model = _save(tmp_path, method, variant, humans, other)
+    if not chunks_exact():
+        pytest.skip("chunked HeR/HoR-DRL evaluation is off here (its probe saw other bits)")
+    one = load_policy(path, threads=1).policy.model
+    two = load_policy(path, threads=2).policy.model
+    assert two.__dict__["_fused_threads"] == 2
+    for b in (5 * EVAL_CHUNK + 17, 3 * EVAL_CHUNK + 2, 20 * EVAL_CHUNK + 64):
+        rows = torch.randn(b, humans + other, model.input_dim)
+        with torch.no_grad():
+            whole = model(rows)  # the model as saved: one compiled call
+            assert torch.equal(one(rows), whole), b
+            assert torch.equal(two(rows), whole), b
+    assert "_fused_threads" not in model.__dict__  # training's models keep one call

@@ -13,7 +13,6 @@ for bit.
 from __future__ import annotations
 
 import functools
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import torch
@@ -27,7 +26,7 @@ from herdrl.models.blas import (
     sgemm_agrees_with_torch,
 )
 from herdrl.models.common import check_rows
-from herdrl.util.cores import check_threads
+from herdrl.util.cores import check_threads, thread_pool
 
 KERNELS = {"lm-sarl": lm_sarl_compiled, "lstm-rl": lstm_rl_compiled,
            "gat-drl": gat_drl_compiled, "st2": st2_compiled}
@@ -46,11 +45,6 @@ EVALUATION_COMPILED = ("lm-sarl", "gat-drl", "lstm-rl", "st2")
 CHUNK_ROWS = 1024
 # ST2's forward runs this many samples per pass (st2_compiled.value's chunk)
 ST2_CHUNK = 48
-
-
-@functools.cache
-def _pool(threads: int) -> ThreadPoolExecutor:
-    return ThreadPoolExecutor(threads, thread_name_prefix="herdrl-forward")
 
 
 @functools.cache
@@ -198,7 +192,7 @@ class CompiledValueNet:
             for i in starts:
                 part(i)
         else:
-            list(_pool(self.threads).map(part, starts))
+            list(thread_pool(self.threads).map(part, starts))
         return torch.from_numpy(out)
 
 

@@ -24,6 +24,7 @@ transposed; op(b) likewise with b stored (k, n) or (n, k).
 """
 from __future__ import annotations
 
+import functools
 import logging
 import threading
 from typing import NamedTuple
@@ -44,6 +45,7 @@ from herdrl.models.compiled_ops import add_into as _add_into
 from herdrl.models.compiled_ops import copy_into as _copy_into
 from herdrl.models.compiled_ops import relu_ as _relu
 from herdrl.models.compiled_ops import relu_grad_ as _relu_grad
+from herdrl.util.cores import check_threads, thread_pool
 
 
 class Layout(NamedTuple):
@@ -96,6 +98,54 @@ def fused_available() -> bool:
     """True if the compiled step may be used here: it trains bit for bit like the torch kernel
     (checked once per process, see `fused_fence`)."""
     return fused_fence().ok
+
+
+# Evaluation (load_policy) computes a large batch in chunks of this many samples: the
+# activations of a chunk stay in cache (the released multi-robot HeR-DRL on the AMD machine,
+# 5184 samples: one call 36 ms, chunks 16 ms on one thread, 8.4 ms shared out among two).
+EVAL_CHUNK = 256
+# a last chunk shorter than this joins the one before it: MKL computes products of 1-3 rows
+# another way (they gave other bits in the last place), from 4 rows on the same way
+MIN_LAST_CHUNK = 16
+
+
+def chunk_bounds(b: int) -> list[int]:
+    """[0, EVAL_CHUNK, 2 EVAL_CHUNK, ..., b], a last part under MIN_LAST_CHUNK joined to the
+    one before."""
+    bounds = list(range(0, b, EVAL_CHUNK)) + [b]
+    if len(bounds) > 2 and bounds[-1] - bounds[-2] < MIN_LAST_CHUNK:
+        del bounds[-2]
+    return bounds
+
+
+@functools.cache
+def chunks_exact() -> bool:
+    """Once per process: do chunks of EVAL_CHUNK samples give the bits of one call? They do
+    where BLAS computes a row of a product the same way whatever the number of rows (MKL
+    here); a probe on random HeR-DRL models and batches of several sizes decides, and where
+    any bit differs evaluation makes one call, as training does."""
+    if not fused_available():
+        return False
+    from herdrl.models import build_model
+
+    g = torch.Generator().manual_seed(0)
+    for variant, humans, others in (("multi", 5, 2), ("single", 5, 0), ("multi", 20, 1)):
+        torch.manual_seed(0)
+        model = build_model("her-drl", variant, humans, others)
+        net = FusedRelational(model, parameter_spans(model))
+        params = dict(model.named_parameters())
+        P = torch.cat([params[n].detach().reshape(-1) for n in parameter_order(model)]).numpy()
+        for b in (3 * EVAL_CHUNK + 37, 2 * EVAL_CHUNK + 3, 2 * EVAL_CHUNK + MIN_LAST_CHUNK,
+                  20 * EVAL_CHUNK + 64):
+            states = torch.randn(b, humans + others, model.input_dim, generator=g)
+            x, plan = net._args(states)
+            if not np.array_equal(net._chunked(x, P, plan, 1), fused_value(x, P, net.layout,
+                                                                           plan)):
+                logging.getLogger(__name__).info(
+                    "herdrl: chunked HeR/HoR-DRL evaluation is off here: chunks of %d samples "
+                    "do not give one call's bits", EVAL_CHUNK)
+                return False
+    return True
 
 
 # Bias gradients are column sums; they follow the order of torch's float sum over a matrix's
@@ -596,21 +646,54 @@ class FusedRelational:
         return fused_step_rows(states.numpy(), targets.numpy(), idx, self.P, self.G,
                                self.layout, plan)
 
-    def value(self, states: torch.Tensor, P: np.ndarray | None = None) -> torch.Tensor:
-        """V(states) (B,) with the weights P (default: the bound flat buffer)."""
+    def value(self, states: torch.Tensor, P: np.ndarray | None = None,
+              threads: int | None = None) -> torch.Tensor:
+        """V(states) (B,) with the weights P (default: the bound flat buffer). threads=None:
+        one call; an int: in chunks of EVAL_CHUNK samples shared out among that many threads
+        (the same bits where `chunks_exact()`; callers ask it first)."""
         P = self.P if P is None else P
         x, plan = self._args(states)
         if x.shape[0] == 0:
             return torch.zeros(0)
-        return torch.from_numpy(fused_value(x, P, self.layout, plan))
+        if threads is None or x.shape[0] <= EVAL_CHUNK:
+            return torch.from_numpy(fused_value(x, P, self.layout, plan))
+        return torch.from_numpy(self._chunked(x, P, plan, check_threads(threads)))
+
+    def _chunked(self, x: np.ndarray, P: np.ndarray, plan: Plan, threads: int) -> np.ndarray:
+        out = np.empty(x.shape[0], np.float32)
+        bounds = chunk_bounds(x.shape[0])
+
+        def part(k):
+            i, j = bounds[k], bounds[k + 1]
+            out[i:j] = fused_value(x[i:j], P, self.layout, plan)
+
+        parts = range(len(bounds) - 1)
+        if threads == 1:
+            for k in parts:
+                part(k)
+        else:
+            list(thread_pool(threads).map(part, parts))
+        return out
+
+
+def use_chunked_inference(model, threads: int = 1) -> bool:
+    """Let `model`'s forward without gradients run in chunks of EVAL_CHUNK samples shared out
+    among `threads` threads (evaluation: load_policy) if that gives one call's bits here
+    (`chunks_exact`); returns whether it does. Training keeps one call."""
+    threads = check_threads(threads)
+    if not chunks_exact():
+        return False
+    model.__dict__["_fused_threads"] = threads
+    return True
 
 
 def inference_value(model, states: torch.Tensor) -> torch.Tensor:
     """V(states) of any RelationalValueNet through the compiled forward: its weights are packed
-    into the flat layout on every call (a copy of ~70k floats, so no cache can go stale)."""
+    into the flat layout on every call (a copy of ~70k floats, so no cache can go stale); in
+    chunks if `use_chunked_inference` said so."""
     layout = model.__dict__.get("_fused_layout")
     if layout is None:
         layout = model.__dict__["_fused_layout"] = FusedRelational(model, parameter_spans(model))
     params = dict(model.named_parameters())
     flat = torch.cat([params[n].detach().reshape(-1) for n in parameter_order(model)])
-    return layout.value(states, flat.numpy())
+    return layout.value(states, flat.numpy(), model.__dict__.get("_fused_threads"))

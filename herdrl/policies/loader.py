@@ -22,6 +22,8 @@ from pathlib import Path
 from herdrl.models import OPTIONS, POSITIONAL, build_model
 from herdrl.models.compiled_step import EVALUATION_COMPILED, use_compiled_inference
 from herdrl.models.fast_dropout import use_fast_dropout
+from herdrl.models.graph_conv import RelationalValueNet
+from herdrl.models.relational_fused import use_chunked_inference
 from herdrl.policies.checkpoints import read_checkpoint
 from herdrl.policies.value_policy import ValuePolicy, value_policy_for
 from herdrl.sim.config import Scenario
@@ -92,7 +94,9 @@ def load_policy(checkpoint: Path | str, scenario: Scenario | str | None = None,
     the same dropout, other random draws (dropout_masks "hashed"; ~4x faster evaluation).
     False keeps torch's layers and torch's masks. Other methods always use torch's.
     `threads`: how many threads share out the compiled forward's chunks (the values are the
-    same bits whatever the count; ~1.5-1.8x faster with 2 on a 2-core machine).
+    same bits whatever the count; ~1.5-1.8x faster with 2 on a 2-core machine). HeR/HoR-DRL's
+    compiled forward (bitwise torch's) then runs in chunks too, where that gives one call's
+    bits (relational_fused.chunks_exact).
 
     See the module docstring for which counts a model can run. A file that is not a complete
     herdrl checkpoint, a variant that does not match the scenario, or weights that do not fit
@@ -141,4 +145,6 @@ def load_policy(checkpoint: Path | str, scenario: Scenario | str | None = None,
     elif compiled and use_compiled_inference(model, "float32", EVALUATION_COMPILED,
                                              threads=threads):
         policy.tie_margin = TIE_MARGIN
+    elif compiled and isinstance(model, RelationalValueNet):  # one call's bits (chunks_exact)
+        use_chunked_inference(model, threads)
     return LoadedPolicy(policy, dict(meta), target, trained, rebuild, masks)

@@ -1,8 +1,10 @@
 """How many cores this process may use."""
 from __future__ import annotations
 
+import functools
 import numbers
 import os
+from concurrent.futures import ThreadPoolExecutor
 
 
 def available_cores() -> int:
@@ -19,3 +21,9 @@ def check_threads(threads) -> int:
     if isinstance(threads, bool) or not isinstance(threads, numbers.Integral) or threads < 1:
         raise ValueError(f"threads must be an integer >= 1, got {threads!r}")
     return int(threads)
+
+
+@functools.cache
+def thread_pool(threads: int) -> ThreadPoolExecutor:
+    """One shared pool per thread count, for compiled forwards that release the GIL."""
+    return ThreadPoolExecutor(check_threads(threads), thread_name_prefix="herdrl-forward")
