@@ -7,12 +7,14 @@ For each of the authors' checkpoints imported by `python -m herdrl import-author
 data/checkpoints/authors/), after a one-case warm-up, runs the first `--cases` test cases on the checkpoint's own
 scenario (5H / 5H2O) and profile, 64 environments at a time, as `herdrl evaluate` does, and
 prints the wall time scaled to 1000 cases (the first cases are a fair sample: case lengths do
-not trend with the case id). ST2 under the authors' profile keeps dropout on, as they
+not trend with the case id, but with few cases the last round of 64 environments waits for its
+longest episode: 128 cases read 1.5-2x the per-case time of 1000, so quote --cases 1000). ST2 under the authors' profile keeps dropout on, as they
 evaluate; its time is the one the ST2 target of the speed issue speaks of. Its torch row draws
 torch's own dropout masks, its compiled row (evaluation's default) fast_dropout's hashed
 masks: the same dropout with other random draws, so the two rows' outcomes differ by chance.
 
-For LM-SARL, GAT-DRL and LSTM-RL it times both forwards side by side: torch's layers
+HeR/HoR-DRL run their fused forward (bitwise torch's) in chunks, once per `--threads`
+count. For LM-SARL, GAT-DRL and LSTM-RL it times both forwards side by side: torch's layers
 (load_policy(..., compiled=False)) and evaluation's default, the compiled float32 forward with
 near-ties settled by torch's layers, and says whether the two gave the same outcome in every
 case and how many environment-steps were recomputed with torch. The compiled forward runs once
@@ -30,6 +32,7 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import torch
 
+from herdrl.models import POSITIONAL
 from herdrl.models.compiled_step import EVALUATION_COMPILED
 from herdrl.policies.authors import AUTHORS_MODELS
 from herdrl.policies.loader import load_policy
@@ -68,12 +71,15 @@ def main() -> None:
             continue
         scenario = TRAIN_SCENARIO[variant]
         cases = args.st2_cases if method == "st2" else args.cases
-        forwards = [("torch", 1)]
         if method in EVALUATION_COMPILED:
-            forwards = forwards[args.no_torch:] + [("compiled", t) for t in args.threads]
+            forwards = [("torch", 1)][args.no_torch:] + [("compiled", t) for t in args.threads]
+        elif method in POSITIONAL:  # HeR/HoR-DRL: the fused forward, bitwise torch's
+            forwards = [("fused", t) for t in args.threads]
+        else:
+            forwards = [("torch", 1)]
         outcomes = {}
         for forward, threads in forwards:
-            loaded = load_policy(path, scenario, compiled=(forward == "compiled"),
+            loaded = load_policy(path, scenario, compiled=(forward != "torch"),
                                  threads=threads)
             policy = loaded.policy
             run_episodes(policy, scenario, range(1), phase="test", num_envs=1,
@@ -88,7 +94,9 @@ def main() -> None:
             same_as_one = outcomes[forward] == [(r.status, r.steps, r.total_reward)
                                                 for r in records]
             note = ""
-            if forward == "compiled" and (forward, threads) != forwards[-len(args.threads)]:
+            if forward == "fused" and (forward, threads) != forwards[0]:
+                note = f"same outcomes as the first row: {'yes' if same_as_one else 'NO'}"
+            elif forward == "compiled" and (forward, threads) != forwards[-len(args.threads)]:
                 note = f"same outcomes as the first compiled row: {'yes' if same_as_one else 'NO'}"
             elif forward == "compiled" and "torch" not in outcomes:
                 note = "torch's layers not run (--no-torch)"
@@ -103,7 +111,8 @@ def main() -> None:
                 steps = sum(r.steps for r in records)
                 note = (f"same outcomes as torch's: {'yes' if same else 'NO'}; "
                         f"{policy.torch_rechecks} of ~{steps} env-steps settled by torch")
-            label = forward if forward == "torch" else f"comp x{threads}"
+            label = {"torch": "torch", "compiled": f"comp x{threads}",
+                     "fused": f"fused x{threads}"}[forward]
             print(f"{variant + '/' + folder:28s} {scenario:8s} {label:8s} {cases:5d} "
                   f"{wall:7.1f} {wall * 1000 / cases:14.0f}  {note}", flush=True)
 
