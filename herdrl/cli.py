@@ -22,6 +22,7 @@ from herdrl.policies.profiles import PROFILES
 from herdrl.sim.config import HUMANS_AFTER_GOAL_CHOICES, EnvConfig, Scenario
 from herdrl.sim.scenarios import _CAPACITY, PHASES, case_seed, generate_case
 from herdrl.util.cores import available_cores
+from herdrl.util.memory import keep_freed_memory
 
 POLICIES = ("orca",)
 
@@ -364,6 +365,7 @@ def _make_policy(args, cfg):
     from herdrl.policies.loader import CannotRun, load_policy
 
     torch.set_num_threads(1)  # fastest on the 2-core project machines
+    keep_freed_memory()  # ST2's forward faulted its buffers in anew each call
     torch.manual_seed(args.torch_seed)
     try:  # --scenario None: the one it was trained on
         loaded = load_policy(args.checkpoint, args.scenario, args.profile,

@@ -50,6 +50,7 @@ from herdrl.sim.metrics import EpisodeRecord, summarize
 from herdrl.sim.settings import EvalSettings
 from herdrl.util.atomic import atomic_write, atomic_write_text
 from herdrl.util.cores import available_cores, check_threads
+from herdrl.util.memory import keep_freed_memory
 from herdrl.util.paths import portable_path, scrub
 
 DEFAULT_CACHE_DIR = ROOT / "data" / "results" / "cache"
@@ -394,6 +395,7 @@ def _compute(path: Path, key: CacheKey, settings: EvalSettings, directory: Path,
 
     git_revision()  # the code version loaded now is what the result file names
     torch.set_num_threads(1)
+    keep_freed_memory()  # ST2's forward faulted its buffers in anew each call
     torch.manual_seed(torch_seed)
     loaded = load_policy(path, settings.scenario, key.profile, threads=threads)
     policy, meta = loaded.policy, loaded.meta

@@ -92,6 +92,7 @@ from herdrl.policies.value_policy import ValuePolicy, epsilon_greedy
 from herdrl.sim.config import EnvConfig, Scenario
 from herdrl.sim.env import VecCrowdEnv
 from herdrl.sim.metrics import EpisodeRecord, EpisodeRecorder
+from herdrl.util.memory import keep_freed_memory
 
 
 def authors_log_row(records) -> dict:
@@ -124,6 +125,7 @@ class Trainer:
         self.progress = progress
         torch.set_num_threads(cfg.threads)
         torch.set_flush_denormal(True)  # denormals slowed Adam's kernel ~6x (README, Training)
+        keep_freed_memory()  # ST2's step faulted its buffers in anew each call (util/memory.py)
         torch.manual_seed(cfg.seed)
         self.rng = np.random.default_rng(cfg.seed)  # exploration and minibatch draws
         sc = cfg.parsed_scenario

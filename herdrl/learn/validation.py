@@ -25,6 +25,7 @@ from herdrl.models import build_model
 from herdrl.policies.value_policy import ValuePolicy, value_policy_for
 from herdrl.sim.metrics import summarize
 from herdrl.sim.rollout import run_episodes
+from herdrl.util.memory import keep_freed_memory
 
 
 def acting_policy(cfg: TrainConfig, model: nn.Module) -> ValuePolicy:
@@ -50,6 +51,7 @@ def _worker_init(parent_pid: int) -> None:
     # OpenMP pool its parent may have started (--threads > 1)
     torch.set_num_threads(1)
     torch.set_flush_denormal(True)
+    keep_freed_memory()
 
 
 def validation_summary(cfg: TrainConfig, state_dict: dict) -> dict:
