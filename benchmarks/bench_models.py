@@ -13,6 +13,7 @@ import sys
 import torch
 
 from herdrl.models import METHODS, MULTI_ONLY, build_model, input_dim
+from herdrl.util.memory import keep_freed_memory
 from timing import best_median_ms  # benchmarks/timing.py
 
 
@@ -51,6 +52,7 @@ def bench(method: str, variant: str) -> dict[str, float]:
 
 def main(argv: list[str]) -> None:
     torch.set_num_threads(1)
+    keep_freed_memory()  # as the trainer and evaluation do (herdrl/util/memory.py)
     methods = argv or list(METHODS)
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}; ms, lowest of 5 medians")
     header = None

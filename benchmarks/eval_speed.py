@@ -40,6 +40,7 @@ from herdrl.policies.registry import authors_path
 from herdrl.sim.config import EnvConfig
 from herdrl.sim.rollout import run_episodes
 from herdrl.sim.variants import TRAIN_SCENARIO
+from herdrl.util.memory import keep_freed_memory
 
 
 def main() -> None:
@@ -59,6 +60,7 @@ def main() -> None:
     if min(args.threads) < 1:
         parser.error("--threads must be >= 1")
     torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
+    keep_freed_memory()  # as the trainer and evaluation do (herdrl/util/memory.py)
     print(f"{'checkpoint':28s} {'scenario':8s} {'forward':8s} {'cases':>5s} {'wall s':>7s} "
           f"{'s / 1000 cases':>14s}  notes")
     for (variant, folder), method in sorted(AUTHORS_MODELS.items()):

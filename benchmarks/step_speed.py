@@ -40,6 +40,7 @@ from herdrl.models import FRAMES, METHODS, build_model, input_dim
 from herdrl.models.blas import HAVE_BF16_GEMM, HAVE_SGEMM, _scratch, mm
 from herdrl.models.compiled_step import use_compiled_inference
 from herdrl.models.fast_dropout import use_fast_dropout
+from herdrl.util.memory import keep_freed_memory
 from timing import best_median_ms  # benchmarks/timing.py
 
 EPISODES = {"5H2O": 15_000, "5H": 10_000}
@@ -128,6 +129,7 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="fewer repeats (a smoke run)")
     args = parser.parse_args()
     torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
+    keep_freed_memory()  # as the trainer and evaluation do (herdrl/util/memory.py)
     torch.set_flush_denormal(True)
     if not HAVE_SGEMM:
         print("note: this torch exports no sgemm_: the compiled paths are off, autograd only")
