@@ -175,9 +175,12 @@ def test_relational_evaluation_in_chunks_gives_one_calls_bits(tmp_path, method, 
                                                                humans, other):
     from herdrl.models.relational_fused import (
         EVAL_CHUNK,
+        FusedRelational,
         chunk_bounds,
         chunks_exact,
         fused_available,
+        parameter_order,
+        parameter_spans,
     )
 
     assert chunk_bounds(2 * EVAL_CHUNK + 3) == [0, EVAL_CHUNK, 2 * EVAL_CHUNK + 3]
@@ -192,10 +195,14 @@ def test_relational_evaluation_in_chunks_gives_one_calls_bits(tmp_path, method, 
     one = load_policy(path, threads=1).policy.model
     two = load_policy(path, threads=2).policy.model
     assert two.__dict__["_fused_threads"] == 2
+    params = dict(model.named_parameters())
+    flat = torch.cat([params[n].detach().reshape(-1) for n in parameter_order(model)]).numpy()
+    single_call = FusedRelational(model, parameter_spans(model))
     for b in (5 * EVAL_CHUNK + 17, 3 * EVAL_CHUNK + 2, 20 * EVAL_CHUNK + 64):
         rows = torch.randn(b, humans + other, model.input_dim)
+        whole = single_call.value(rows, flat)  # threads=None: one compiled call
         with torch.no_grad():
-            whole = model(rows)  # the model as saved: one compiled call
             assert torch.equal(one(rows), whole), b
             assert torch.equal(two(rows), whole), b
-    assert "_fused_threads" not in model.__dict__  # training's models keep one call
+            assert torch.equal(model(rows), whole), b  # acting's default: chunks, one thread
+    assert "_fused_threads" not in model.__dict__

@@ -100,9 +100,10 @@ def fused_available() -> bool:
     return fused_fence().ok
 
 
-# Evaluation (load_policy) computes a large batch in chunks of this many samples: the
-# activations of a chunk stay in cache (the released multi-robot HeR-DRL on the AMD machine,
-# 5184 samples: one call 36 ms, chunks 16 ms on one thread, 8.4 ms shared out among two).
+# A forward without gradients (acting, validation, evaluation) computes a large batch in
+# chunks of this many samples: the activations of a chunk stay in cache (the released
+# multi-robot HeR-DRL on the AMD machine, 5184 samples: one call 36 ms, chunks 16 ms on one
+# thread, 8.4 ms shared out among two).
 EVAL_CHUNK = 256
 # a last chunk shorter than this joins the one before it: MKL computes products of 1-3 rows
 # another way (they gave other bits in the last place), from 4 rows on the same way
@@ -123,7 +124,7 @@ def chunks_exact() -> bool:
     """Once per process: do chunks of EVAL_CHUNK samples give the bits of one call? They do
     where BLAS computes a row of a product the same way whatever the number of rows (MKL
     here); a probe on random HeR-DRL models and batches of several sizes decides, and where
-    any bit differs evaluation makes one call, as training does."""
+    any bit differs every forward makes one call."""
     if not fused_available():
         return False
     from herdrl.models import build_model
@@ -677,9 +678,9 @@ class FusedRelational:
 
 
 def use_chunked_inference(model, threads: int = 1) -> bool:
-    """Let `model`'s forward without gradients run in chunks of EVAL_CHUNK samples shared out
-    among `threads` threads (evaluation: load_policy) if that gives one call's bits here
-    (`chunks_exact`); returns whether it does. Training keeps one call."""
+    """Let `model`'s forward without gradients share its chunks of EVAL_CHUNK samples out
+    among `threads` threads (evaluation: load_policy; the default is one thread) if chunks
+    give one call's bits here (`chunks_exact`); returns whether they do."""
     threads = check_threads(threads)
     if not chunks_exact():
         return False
@@ -689,11 +690,14 @@ def use_chunked_inference(model, threads: int = 1) -> bool:
 
 def inference_value(model, states: torch.Tensor) -> torch.Tensor:
     """V(states) of any RelationalValueNet through the compiled forward: its weights are packed
-    into the flat layout on every call (a copy of ~70k floats, so no cache can go stale); in
-    chunks if `use_chunked_inference` said so."""
+    into the flat layout on every call (a copy of ~70k floats, so no cache can go stale). In
+    chunks of EVAL_CHUNK samples where that gives one call's bits (`chunks_exact`: acting's
+    16 x 81 samples 12 -> 5 ms on the AMD machine), on the threads `use_chunked_inference`
+    set (default one)."""
     layout = model.__dict__.get("_fused_layout")
     if layout is None:
         layout = model.__dict__["_fused_layout"] = FusedRelational(model, parameter_spans(model))
     params = dict(model.named_parameters())
     flat = torch.cat([params[n].detach().reshape(-1) for n in parameter_order(model)])
-    return layout.value(states, flat.numpy(), model.__dict__.get("_fused_threads"))
+    threads = model.__dict__.get("_fused_threads", 1) if chunks_exact() else None
+    return layout.value(states, flat.numpy(), threads)
