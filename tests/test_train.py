@@ -249,6 +249,22 @@ def test_the_fused_step_trains_exactly_like_the_torch_kernel(tmp_path):
     assert all(torch.equal(pa[k], pb[k]) for k in pa)
 
 
+@pytest.mark.skipif(not relational_fused.chunks_exact(),
+                    reason="chunked HeR/HoR-DRL forwards are off here (their probe saw other bits)")
+def test_acting_in_chunks_trains_exactly_like_one_call(tmp_path, monkeypatch):
+    """4 environments x 81 actions = 324 samples: acting's forward runs in two chunks."""
+    assert 4 * 81 > relational_fused.EVAL_CHUNK
+    a, b = tmp_path / "chunks", tmp_path / "one-call"
+    Trainer(tiny(num_envs=4, val_workers=0), a, progress=False).run()
+    monkeypatch.setattr(relational_fused, "chunks_exact", lambda: False)
+    Trainer(tiny(num_envs=4, val_workers=0), b, progress=False).run()
+    assert log_rows(a) == log_rows(b)
+    assert log_rows(a, "val_log.csv") == log_rows(b, "val_log.csv")
+    pa = torch.load(a / "best.pt", weights_only=True)["state_dict"]
+    pb = torch.load(b / "best.pt", weights_only=True)["state_dict"]
+    assert all(torch.equal(pa[k], pb[k]) for k in pa)
+
+
 def test_a_checkpoint_keeps_validations_still_running(tmp_path):
     """A last.pt written while validations are still running holds their weights; resuming
     from it records them exactly as an uninterrupted run does."""
