@@ -691,9 +691,8 @@ def use_chunked_inference(model, threads: int = 1) -> bool:
 def inference_value(model, states: torch.Tensor) -> torch.Tensor:
     """V(states) of any RelationalValueNet through the compiled forward: its weights are packed
     into the flat layout on every call (a copy of ~70k floats, so no cache can go stale). In
-    chunks of EVAL_CHUNK samples where that gives one call's bits (`chunks_exact`: acting's
-    16 x 81 samples 12 -> 5 ms on the AMD machine), on the threads `use_chunked_inference`
-    set (default one)."""
+    chunks of EVAL_CHUNK samples where that gives one call's bits (`chunks_exact`), on the
+    threads `use_chunked_inference` set (default one)."""
     layout = model.__dict__.get("_fused_layout")
     if layout is None:
         layout = model.__dict__["_fused_layout"] = FusedRelational(model, parameter_spans(model))
