@@ -179,7 +179,7 @@ def test_relational_evaluation_in_chunks_gives_one_calls_bits(tmp_path, method, 
         chunk_bounds,
         chunks_exact,
         fused_available,
-        parameter_order,
+        packed_weights,
         parameter_spans,
     )
 
@@ -195,8 +195,7 @@ def test_relational_evaluation_in_chunks_gives_one_calls_bits(tmp_path, method, 
     one = load_policy(path, threads=1).policy.model
     two = load_policy(path, threads=2).policy.model
     assert two.__dict__["_fused_threads"] == 2
-    params = dict(model.named_parameters())
-    flat = torch.cat([params[n].detach().reshape(-1) for n in parameter_order(model)]).numpy()
+    flat = packed_weights(model)
     single_call = FusedRelational(model, parameter_spans(model))
     for b in (5 * EVAL_CHUNK + 17, 3 * EVAL_CHUNK + 2, 20 * EVAL_CHUNK + 64):
         rows = torch.randn(b, humans + other, model.input_dim)

@@ -26,7 +26,7 @@ from herdrl.models.blas import (
     sgemm_agrees_with_torch,
 )
 from herdrl.models.common import check_rows
-from herdrl.util.cores import check_threads, thread_pool
+from herdrl.util.cores import check_threads, run_parts
 
 KERNELS = {"lm-sarl": lm_sarl_compiled, "lstm-rl": lstm_rl_compiled,
            "gat-drl": gat_drl_compiled, "st2": st2_compiled}
@@ -187,12 +187,7 @@ class CompiledValueNet:
 
             def part(i):
                 out[i:i + step] = self.kernel.value(x[i:i + step], P, *self.layout)
-        starts = range(0, x.shape[0], step)
-        if self.threads == 1 or len(starts) == 1:
-            for i in starts:
-                part(i)
-        else:
-            list(thread_pool(self.threads).map(part, starts))
+        run_parts(part, range(0, x.shape[0], step), self.threads)
         return torch.from_numpy(out)
 
 

@@ -45,7 +45,7 @@ from herdrl.models.compiled_ops import add_into as _add_into
 from herdrl.models.compiled_ops import copy_into as _copy_into
 from herdrl.models.compiled_ops import relu_ as _relu
 from herdrl.models.compiled_ops import relu_grad_ as _relu_grad
-from herdrl.util.cores import check_threads, thread_pool
+from herdrl.util.cores import check_threads, run_parts
 
 
 class Layout(NamedTuple):
@@ -134,8 +134,7 @@ def chunks_exact() -> bool:
         torch.manual_seed(0)
         model = build_model("her-drl", variant, humans, others)
         net = FusedRelational(model, parameter_spans(model))
-        params = dict(model.named_parameters())
-        P = torch.cat([params[n].detach().reshape(-1) for n in parameter_order(model)]).numpy()
+        P = packed_weights(model)
         for b in (3 * EVAL_CHUNK + 37, 2 * EVAL_CHUNK + 3, 2 * EVAL_CHUNK + MIN_LAST_CHUNK,
                   20 * EVAL_CHUNK + 64):
             states = torch.randn(b, humans + others, model.input_dim, generator=g)
@@ -668,12 +667,7 @@ class FusedRelational:
             i, j = bounds[k], bounds[k + 1]
             out[i:j] = fused_value(x[i:j], P, self.layout, plan)
 
-        parts = range(len(bounds) - 1)
-        if threads == 1:
-            for k in parts:
-                part(k)
-        else:
-            list(thread_pool(threads).map(part, parts))
+        run_parts(part, range(len(bounds) - 1), threads)
         return out
 
 
@@ -696,7 +690,11 @@ def inference_value(model, states: torch.Tensor) -> torch.Tensor:
     layout = model.__dict__.get("_fused_layout")
     if layout is None:
         layout = model.__dict__["_fused_layout"] = FusedRelational(model, parameter_spans(model))
-    params = dict(model.named_parameters())
-    flat = torch.cat([params[n].detach().reshape(-1) for n in parameter_order(model)])
     threads = model.__dict__.get("_fused_threads", 1) if chunks_exact() else None
-    return layout.value(states, flat.numpy(), threads)
+    return layout.value(states, packed_weights(model), threads)
+
+
+def packed_weights(model) -> np.ndarray:
+    """The model's current weights in the flat layout of `parameter_spans` (a copy)."""
+    params = dict(model.named_parameters())
+    return torch.cat([params[n].detach().reshape(-1) for n in parameter_order(model)]).numpy()

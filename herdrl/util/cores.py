@@ -24,6 +24,16 @@ def check_threads(threads) -> int:
 
 
 @functools.cache
-def thread_pool(threads: int) -> ThreadPoolExecutor:
+def _thread_pool(threads: int) -> ThreadPoolExecutor:
     """One shared pool per thread count, for compiled forwards that release the GIL."""
     return ThreadPoolExecutor(check_threads(threads), thread_name_prefix="herdrl-forward")
+
+
+def run_parts(part, parts, threads: int) -> None:
+    """part(p) for every p of `parts`: in order on one thread, else shared out among
+    `threads` threads (part must release the GIL to gain, and write where no other part does)."""
+    if threads == 1 or len(parts) <= 1:
+        for p in parts:
+            part(p)
+    else:
+        list(_thread_pool(threads).map(part, parts))
