@@ -1,4 +1,5 @@
-"""keep_freed_memory: freed blocks are reused instead of being faulted in again."""
+"""keep_freed_memory: freed blocks are reused instead of being faulted in again; run_parts's
+thread pool after a fork."""
 from __future__ import annotations
 
 import subprocess
@@ -51,3 +52,29 @@ def test_it_is_called_where_the_compiled_steps_run(tmp_path, monkeypatch):
     train.Trainer(TrainConfig(method="her-drl", scenario="5H2O", episodes=1), tmp_path,
                   progress=False)
     assert calls == ["train"]
+
+
+@pytest.mark.skipif(not hasattr(__import__("os"), "fork"), reason="needs fork")
+def test_a_forked_child_shares_out_parts_on_its_own_threads():
+    import os
+
+    from herdrl.util.cores import run_parts
+
+    out = [0] * 4
+    run_parts(lambda k: out.__setitem__(k, k + 1), range(4), 2)  # the parent's pool exists now
+    pid = os.fork()
+    if pid == 0:  # the child: its parent's pool has no threads here
+        done = [0] * 4
+        run_parts(lambda k: done.__setitem__(k, 1), range(4), 2)
+        os._exit(0 if done == [1] * 4 else 1)
+    import signal
+    import time
+
+    deadline = time.monotonic() + 20
+    while (done := os.waitpid(pid, os.WNOHANG))[0] == 0 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    if done[0] == 0:
+        os.kill(pid, signal.SIGKILL)
+        os.waitpid(pid, 0)
+        pytest.fail("the forked child hung: it waited on its parent's pool, which has no threads")
+    assert out == [1, 2, 3, 4] and os.WEXITSTATUS(done[1]) == 0

@@ -24,8 +24,9 @@ def check_threads(threads) -> int:
 
 
 @functools.cache
-def _thread_pool(threads: int) -> ThreadPoolExecutor:
-    """One shared pool per thread count, for compiled forwards that release the GIL."""
+def _thread_pool(threads: int, pid: int) -> ThreadPoolExecutor:
+    """One shared pool per thread count and process (a forked child has none of its
+    parent's threads, so it must not reuse its parent's pool)."""
     return ThreadPoolExecutor(check_threads(threads), thread_name_prefix="herdrl-forward")
 
 
@@ -36,4 +37,4 @@ def run_parts(part, parts, threads: int) -> None:
         for p in parts:
             part(p)
     else:
-        list(_thread_pool(threads).map(part, parts))
+        list(_thread_pool(threads, os.getpid()).map(part, parts))
