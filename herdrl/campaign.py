@@ -449,9 +449,10 @@ def evaluate_finished(plan: Plan, evaluation: Evaluation, log=print) -> int:
 
 def execute(run: Run, evaluation: Evaluation, log=print, eval_threads: int = 1) -> dict:
     """Train `run` to the end (resuming its last.pt) and evaluate it (on `eval_threads`
-    threads), holding its folder's lock throughout. Another process holding it: outcome "busy". Training runs in this
-    process, through the command line (`python -m herdrl train ... --resume`): a job is one
-    process (and the trainer's validation child), which dies whole when it is killed."""
+    threads), holding its folder's lock throughout. Another process holding it: outcome
+    "busy". Training runs in this process, through the command line (`python -m herdrl train
+    ... --resume`): a job is one process (and the trainer's validation child), which dies
+    whole when it is killed."""
     from herdrl.cli import main as herdrl_main
 
     for attempt in range(10):  # the campaign peeks at the lock for a moment now and then

@@ -368,8 +368,8 @@ def _make_policy(args, cfg):
     keep_freed_memory()  # ST2's forward faulted its buffers in anew each call
     torch.manual_seed(args.torch_seed)
     try:  # --scenario None: the one it was trained on
-        loaded = load_policy(args.checkpoint, args.scenario, args.profile,
-                             threads=args.threads or available_cores())
+        threads = args.threads or available_cores()
+        loaded = load_policy(args.checkpoint, args.scenario, args.profile, threads=threads)
     except CannotRun:
         raise
     except (ValueError, FileNotFoundError) as exc:  # an unreadable file
@@ -380,7 +380,7 @@ def _make_policy(args, cfg):
                     "variant": meta["variant"], "profile": policy.spec.profile,
                     "checkpoint_source": meta.get("source"), "torch_seed": args.torch_seed,
                     "dropout_masks": loaded.dropout_masks, "trained_on": str(loaded.trained_on),
-                    "forward_threads": args.threads or available_cores(),
+                    "forward_threads": threads,
                     "rebuilt_for": loaded.rebuilt_for}
 
 
