@@ -67,7 +67,7 @@ bench-train: setup
 TABLE_PARAMS ?= --as-fresh-clone --param compute_st2=false
 tables: setup
 	$(PY) -m herdrl.repro.reproduce table1 table2 ablation claims $(TABLE_PARAMS)
-	$(PY) -m herdrl campaign campaign/plan.toml --table paper_figures/runs.md
+	$(PY) -m herdrl campaign campaign/plan.toml --table paper_figures/runs.md --readme README.md
 	$(PY) -m herdrl.repro.profiles
 
 # Figure 5 (trajectories) and the learning curves, PNG + PDF under paper_figures/.

@@ -671,6 +671,57 @@ def runs_table(plan: Plan) -> str:
     return "\n".join(lines) + "\n"
 
 
+def wall_time_grid(plan: Plan) -> str:
+    """Markdown: one row per (scenario, method, profile) of the plan, one column per seed, each
+    cell the training wall time of a finished run (else "partial k / n" or "–" not started),
+    then the mean over the finished seeds. The README's table (`--readme`)."""
+    seeds = sorted({run.seed for run in plan.runs})
+    rows: dict[tuple[str, str, str], dict[int, str]] = {}
+    walls: dict[tuple[str, str, str], list[float]] = {}
+    for run in plan.runs:
+        key = (run.scenario, run.method, run.profile)
+        status = run_status(run, check_lock=False)
+        if status.state == "finished" and status.wall_s:
+            cell = _duration(status.wall_s)
+            walls.setdefault(key, []).append(status.wall_s)
+        elif status.state == "finished":
+            cell = "finished"
+        elif status.episode:
+            cell = f"partial {status.episode} / {status.total}"
+        else:
+            cell = "–"
+        rows.setdefault(key, {})[run.seed] = cell
+    lines = ["| scenario | method | profile | " + " | ".join(f"seed {s}" for s in seeds)
+             + " | mean of finished |",
+             "|---|---|---|" + "---:|" * (len(seeds) + 1)]
+    for key, cells in rows.items():
+        done = walls.get(key, [])
+        mean = _duration(sum(done) / len(done)) if done else "–"
+        lines.append(f"| {key[0]} | {key[1]} | {key[2]} | "
+                     + " | ".join(cells.get(s, "") for s in seeds) + f" | {mean} |")
+    return "\n".join(lines) + "\n"
+
+
+BLOCK_MARK = "<!-- {name}:{end} -->"
+
+
+def replace_block(text: str, name: str, content: str) -> str:
+    """`text` with what lies between its `<!-- name:begin -->` and `<!-- name:end -->` lines
+    replaced by `content` (a ValueError unless each marker is there exactly once, in order)."""
+    begin, end = (BLOCK_MARK.format(name=name, end=e) for e in ("begin", "end"))
+    lines = text.splitlines(keepends=True)
+    starts = [i for i, line in enumerate(lines) if line.strip() == begin]
+    stops = [i for i, line in enumerate(lines) if line.strip() == end]
+    if len(starts) != 1 or len(stops) != 1 or stops[0] < starts[0]:
+        raise ValueError(f"expected one line {begin!r} and, after it, one line {end!r}; found "
+                         f"{len(starts)} and {len(stops)}")
+    body = content if content.endswith("\n") or not content else content + "\n"
+    return "".join(lines[:starts[0] + 1]) + body + "".join(lines[stops[0]:])
+
+
+README_BLOCK = "campaign-wall-times"
+
+
 def _needs_work(run: Run, evaluation: Evaluation) -> bool:
     if run_status(run, check_lock=False).state != "finished":
         return True
@@ -947,6 +998,9 @@ def campaign_cli(args) -> int:
 
 
 def _campaign_cli(args) -> int:
+    if args.readme is not None and args.table is None:
+        raise ValueError("--readme FILE goes with --table FILE (it writes the README's table "
+                         "of wall times beside the runs table)")
     plan = read_plan(args.plan)
     evaluation = plan.evaluation if not args.no_eval else Evaluation(enabled=False)
     slurm = Slurm(partition=args.slurm_partition, time_min=args.slurm_time,
@@ -958,9 +1012,16 @@ def _campaign_cli(args) -> int:
     if args.table is not None:
         from herdrl.util.atomic import atomic_write_text
 
+        readme = None
+        if args.readme is not None:  # checked before anything is written
+            path = Path(args.readme)
+            readme = path, replace_block(path.read_text(), README_BLOCK, wall_time_grid(plan))
         atomic_write_text(args.table, f"### Runs of {Path(plan.path).as_posix()}\n\n"
                           + runs_table(plan))
         print(f"wrote {args.table}")
+        if readme is not None:
+            atomic_write_text(*readme)
+            print(f"wrote the {README_BLOCK} block of {readme[0]}")
         return 0
     if args.dry_run:
         lines, todo = describe(plan, evaluation)

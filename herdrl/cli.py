@@ -215,6 +215,10 @@ def build_parser() -> argparse.ArgumentParser:
     camp.add_argument("--table", default=None, metavar="FILE",
                       help="write a Markdown table of the runs (state, training wall time, best "
                            "validation) to FILE and exit; submits nothing")
+    camp.add_argument("--readme", default=None, metavar="FILE",
+                      help="with --table: also rewrite FILE's table of training wall times "
+                           "(seeds as columns), between its '<!-- campaign-wall-times:begin -->' "
+                           "and '<!-- campaign-wall-times:end -->' lines")
     camp.add_argument("--no-wait", action="store_true",
                       help="SLURM: submit the job array and return (run the campaign again to "
                            "watch the jobs still queued or running; they are not resubmitted)")

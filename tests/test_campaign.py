@@ -429,6 +429,68 @@ def test_the_runs_table_reports_state_wall_time_and_best_validation(tmp_path, ca
     assert out.read_text().endswith(table)
 
 
+def test_the_readme_grid_has_a_column_per_seed_and_the_mean_of_finished_runs(tmp_path):
+    plan_file = tmp_path / "p.toml"
+    plan_file.write_text('runs_dir = "runs"\n[[group]]\nscenario = "3H1O"\n'
+                         'methods = ["her-drl", "hor-drl"]\nseeds = [0, 1, 2]\n')
+    plan = read_plan(plan_file)
+    her = [r for r in plan.runs if r.method == "her-drl"]
+    hor = [r for r in plan.runs if r.method == "hor-drl"]
+    _write(her[0].folder, 15_000, train=[(15_000, 1200.0)], val=[0, 15_000],
+           best=True)
+    _write(her[1].folder, 15_000, train=[(7500, 900.0), (15_000, 2400.0)], val=[0, 15_000],
+           best=True)
+    _write(her[2].folder, 15_000, train=[(3000, 600.0)], last=True)
+    _write(hor[1].folder, 15_000, train=[(15_000, 3700.0)], val=[0, 15_000],
+           best=True)
+    grid = campaign.wall_time_grid(plan).splitlines()
+    assert grid[0] == ("| scenario | method | profile | seed 0 | seed 1 | seed 2 "
+                       "| mean of finished |")
+    assert grid[2] == "| 3H1O | her-drl | paper | 20m00s | 40m00s | partial 3000 / 15000 | 30m00s |"
+    assert grid[3] == "| 3H1O | hor-drl | paper | – | 1h01m | – | 1h01m |"
+    assert len(grid) == 4
+
+
+def test_replace_block_rewrites_only_between_its_markers():
+    text = "# title\n<!-- x:begin -->\nold\nrows\n<!-- x:end -->\nafter\n"
+    assert campaign.replace_block(text, "x", "new") == (
+        "# title\n<!-- x:begin -->\nnew\n<!-- x:end -->\nafter\n")
+    for broken in ("no markers\n", "<!-- x:end -->\n<!-- x:begin -->\n",
+                   "<!-- x:begin -->\n<!-- x:begin -->\n<!-- x:end -->\n"):
+        with pytest.raises(ValueError, match="expected one line"):
+            campaign.replace_block(broken, "x", "new")
+
+
+def test_table_with_readme_writes_the_grid_into_the_readme(tmp_path, capsys):
+    plan_file = tmp_path / "p.toml"
+    plan_file.write_text('runs_dir = "runs"\n[[group]]\nscenario = "3H1O"\n'
+                         'methods = ["her-drl"]\nseeds = [0]\n')
+    folder = read_plan(plan_file).runs[0].folder
+    _write(folder, 15_000, train=[(15_000, 90.0)], best=True)
+    (folder / "val_log.csv").write_text("episode,average_return,best\n0,-0.1,1\n15000,0.7,1\n")
+    readme = tmp_path / "README.md"
+    readme.write_text(f"intro\n<!-- {campaign.README_BLOCK}:begin -->\n"
+                      f"<!-- {campaign.README_BLOCK}:end -->\nend\n")
+    out = tmp_path / "runs.md"
+    assert main(["campaign", str(plan_file), "--table", str(out), "--readme", str(readme)]) == 0
+    assert "| 3H1O | her-drl | paper | 1m30s | 1m30s |" in readme.read_text()
+    assert readme.read_text().startswith("intro\n") and readme.read_text().endswith("end\n")
+    readme.write_text("no markers\n")
+    out.unlink()
+    capsys.readouterr()
+    assert main(["campaign", str(plan_file), "--table", str(out), "--readme", str(readme)]) == 2
+    assert "expected one line '<!-- campaign-wall-times:begin -->'" in capsys.readouterr().err
+    assert not out.exists()  # nothing written when the README cannot take the grid
+    assert main(["campaign", str(plan_file), "--readme", str(readme)]) == 2
+    assert "--readme FILE goes with --table FILE" in capsys.readouterr().err
+
+
+def test_the_readme_has_the_campaign_block_that_make_tables_rewrites():
+    readme = (registry.ROOT / "README.md").read_text()
+    assert "--readme README.md" in (registry.ROOT / "Makefile").read_text()
+    campaign.replace_block(readme, campaign.README_BLOCK, "x")  # raises without its markers
+
+
 def test_evaluate_only_evaluates_the_finished_runs_and_trains_nothing(tmp_path, monkeypatch):
     plan_file = tmp_path / "p.toml"
     plan_file.write_text('runs_dir = "runs"\n[[group]]\nscenario = "3H1O"\n'
