@@ -29,14 +29,15 @@ FAST = ("her-drl", "hor-drl", "her-drl-nocate", "hor-drl-nocate")
 def test_the_committed_plan_is_the_papers_campaign():
     plan = read_plan(PLAN)
     runs = plan.runs
-    assert len(runs) == 42 and len(set(runs)) == 42
+    assert len(runs) == 48 and len(set(runs)) == 48  # the paper's 42 and GAT-DRL's 6
     count = {}
     for r in runs:
         count[r.scenario, r.profile] = count.get((r.scenario, r.profile), set()) | {r.method}
         assert r.seed in (0, 1, 2) and r.settings == ()  # the full schedule, trainer defaults
-    assert count["5H", "paper"] == {"lstm-rl", "lm-sarl", "st2", "hor-drl", "her-drl"}
+    assert count["5H", "paper"] == {"lstm-rl", "lm-sarl", "st2", "hor-drl", "her-drl",
+                                    "gat-drl"}
     assert count["5H2O", "paper"] == {"lstm-rl", "lm-sarl", "st2", "hor-drl-nocate", "hor-drl",
-                                      "her-drl-nocate", "her-drl"}
+                                      "her-drl-nocate", "her-drl", "gat-drl"}
     assert count["5H2O", "authors"] == {"her-drl", "hor-drl"}
     # the fast methods first, ST2 last
     first_slow = next(i for i, r in enumerate(runs) if r.method not in FAST)
