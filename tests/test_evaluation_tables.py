@@ -33,8 +33,9 @@ def test_settings_check_their_values_and_pass_them_on():
 
 def test_common_notes_name_the_settings():
     notes = et.common_notes(et.TableSettings(cases=321, st2_cases=7, backend="rvo2"))
-    assert len(notes) == 5
+    assert len(notes) == 6
     assert "Ours: 321 test cases (seeds 2100 + c; ST2 7), ORCA backend rvo2" in notes[2]
+    assert "ST2 keeps its dropout on at test time" in notes[5]
 
 
 def test_tables_without_checkpoints_hold_the_papers_rows_and_what_is_missing(monkeypatch):

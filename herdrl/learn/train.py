@@ -54,6 +54,7 @@ run_folder.py (the files, and the declared state last.pt holds).
 from __future__ import annotations
 
 import gc
+import sys
 import time
 from dataclasses import asdict, replace
 from pathlib import Path
@@ -70,6 +71,7 @@ from herdrl.learn.config import (  # noqa: F401 - TrainConfig's home; imported f
     max_train_seed,
     saved_config,
 )
+from herdrl.learn.diagnostics import dead_head_message, dead_value_head, recent_states
 from herdrl.learn.replay import ReplayBuffer
 from herdrl.learn.run_folder import (
     LOG_COLUMNS,
@@ -167,6 +169,7 @@ class Trainer:
                                  **cfg.model_options)
         self._bar = None
         self.saved_episode: int | None = None  # episode count in the last last.pt written
+        self.dead_head_warned = False  # the warning of diagnostics.dead_value_head, once
 
     # ---------------------------------------------------------------- the loop
     def run(self) -> None:
@@ -292,6 +295,19 @@ class Trainer:
         self.log_rows.append({k: row[k] for k in LOG_COLUMNS})
         self.folder.write_train_log(self.log_rows)
         self.window, self.window_losses = [], []
+        self._check_value_head()
+
+    def _check_value_head(self) -> None:
+        """Warn once if a V >= 0 head (GAT-DRL's) is 0 on every recent stored state: such a
+        run never learns (herdrl.learn.diagnostics). Reads the weights only."""
+        if self.dead_head_warned or not getattr(self.model, "nonnegative_value", False):
+            return
+        buf = self.buffer
+        if buf.size and dead_value_head(self.model,
+                                        recent_states(buf.states, buf.position, buf.size)):
+            self.dead_head_warned = True
+            message = dead_head_message(self.cfg.method, self.finished)
+            (tqdm.write if self._bar is not None else print)(message, file=sys.stderr)
 
     # ---------------------------------------------------------------- persistence
     def save(self) -> None:

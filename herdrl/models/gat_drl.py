@@ -54,6 +54,7 @@ class GATDRL(nn.Module):
     """
 
     name = "gat-drl"
+    nonnegative_value = True  # V ends in a ReLU: herdrl.learn.diagnostics watches it die
 
     def __init__(self, variant: str = "single", humans: int = 5, other_robots: int = 0):
         super().__init__()

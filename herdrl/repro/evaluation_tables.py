@@ -83,6 +83,10 @@ def common_notes(settings: TableSettings) -> list[str]:
          "file."),
         ("Which setting made the paper's numbers: see paper_settings.md (Table I: mostly "
          "new-goal; Table II: stop)."),
+        ("The authors' ST2 keeps its dropout on at test time, as their code does, so each of "
+         "its rows is one draw of the masks (torch seed 0, 100 environments): torch's "
+         "Bernoulli masks in the entries made before 2026-12-18, hashed masks (2.8x faster, "
+         "other draws) since (the cache entry's JSON: dropout_masks \"hashed\"; absent: torch's)."),
     ]
 
 

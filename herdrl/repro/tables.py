@@ -488,6 +488,10 @@ def _evaluated_row(rc, how: _RowOptions, k) -> Row:
                      f"{res.meta['rebuilt_for']} (same state dict)")
     if method in NOT_IN_PAPER:
         notes.append("in the authors' release, not in the paper")
+    if method == "gat-drl" and k.source == "ours":
+        notes.append("its V >= 0 value head (the authors') can be dead from the start: such a "
+                     "seed never learns (docs/training.md, 'GAT-DRL: a value head that can "
+                     "die')")
     if how.fewer_cases:
         notes.append(f"{how.evaluation.cases} test cases (ST2 acts ~100x slower)")
     row = result_row(group, method, k.label, setting, res.stored_label,
