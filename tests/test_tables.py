@@ -332,6 +332,10 @@ def test_seed_mean_row_replaces_seed_rows_in_markdown_not_in_csv(tmp_path):
                                                tb.SEED_MEAN]
     assert csv_rows[-1]["seeds"] == "0 1 2"
     assert [r["summarised_by_seed_mean"] for r in csv_rows] == ["True"] * 3 + [""]
+    for i, row in enumerate(rows):  # a note all seed rows share carries over, others do not
+        row.notes = ["shared note", f"only seed {i}"]
+    notes = tb.seed_mean_row(rows, [0, 1, 2]).notes
+    assert notes[1:] == ["shared note"] and notes[0].startswith("mean of 3 training seeds")
     with pytest.raises(ValueError, match="one method"):
         tb.seed_mean_row([rows[0], tb.result_row("5H", "hor-drl", "ours seed 1", "new-goal",
                                                  "cached", per_seed[1])], [0, 1])

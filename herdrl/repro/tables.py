@@ -136,7 +136,8 @@ def seed_mean_row(seed_rows: Sequence[Row], seeds: Sequence[int], resamples: int
                   seed: int = SEED) -> Row:
     """The mean over training seeds of rows of one method, scenario and setting (each with
     its per-case `arrays`, all on the same cases), with seed-level 95 % intervals
-    (stats.seed_level_interval). The per-seed rows become CSV-only details."""
+    (stats.seed_level_interval). The per-seed rows become CSV-only details; the notes every
+    seed row has carry over to the mean."""
     first = seed_rows[0]
     if len({(r.group, r.method, r.setting) for r in seed_rows}) != 1:
         raise ValueError("a seed mean averages rows of one method, scenario and setting")
@@ -155,8 +156,9 @@ def seed_mean_row(seed_rows: Sequence[Row], seeds: Sequence[int], resamples: int
     extra["seeds"] = " ".join(str(s) for s in seeds)
     note = (f"mean of {len(seeds)} training seeds ({', '.join(map(str, seeds))}); "
             "[95 % interval over seeds and test cases]; each seed's row is in the CSV")
+    shared = [n for n in first.notes if all(n in r.notes for r in seed_rows)]  # e.g. rebuilt
     return Row(first.group, first.method, SEED_MEAN, first.setting, first.status, values, ci,
-               first.cases, {}, dict(first.paper), [note], extra=extra)
+               first.cases, {}, dict(first.paper), [note, *shared], extra=extra)
 
 
 def missing_row(group: str, method: str, source: str, setting: str, status: str, reason: str,
