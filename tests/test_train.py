@@ -561,11 +561,23 @@ def _load_digest():
 weights_digest = _load_digest()
 
 
+def _cpu_vendor() -> str:
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return "unknown"
+    return next((line.split(":", 1)[1].strip() for line in text.splitlines()
+                 if line.startswith("vendor_id")), "unknown")
+
+
 def _same_kernels(expected: dict) -> bool:
     """Whether this CPU runs the kernels the fixture's weight digests were made with: on
-    another instruction set (AVX2 against AVX-512) torch's matrix products round differently
-    in the last bits, so the weights' digest can differ while the logs stay identical."""
-    return torch.backends.cpu.get_cpu_capability() == expected.get("cpu_capability", "AVX512")
+    another instruction set (AVX2 against AVX-512), or another vendor's CPU with the same one
+    (MKL picks its kernels by vendor too: an AMD EPYC with AVX-512 gave other last bits),
+    torch's matrix products round differently in the last bits, so the weights' digest can
+    differ while the logs stay identical."""
+    return (torch.backends.cpu.get_cpu_capability() == expected.get("cpu_capability", "AVX512")
+            and _cpu_vendor() == expected.get("cpu_vendor", "GenuineIntel"))
 
 
 @pytest.mark.parametrize("case", sorted(p.name for p in LEGACY.iterdir() if p.is_dir()))
