@@ -55,7 +55,8 @@ def _train(tmp_path, bias, capsys):
 def test_training_warns_once_when_gat_drls_head_is_dead_and_not_when_it_lives(tmp_path, capsys):
     trainer, _, err = _train(tmp_path / "dead", -1.0, capsys)
     assert trainer.dead_head_warned
-    assert err.count("value is exactly 0 on the last 1000 stored states at episode 4") == 1
+    assert err.count("value is exactly 0 on the last ") == 1
+    assert "stored states at episode 4: the ReLU" in err
     trainer, _, err = _train(tmp_path / "alive", 0.5, capsys)
     assert not trainer.dead_head_warned and "value is exactly 0" not in err
 

@@ -33,8 +33,8 @@ def recent_states(states: torch.Tensor, position: int, size: int,
     return states[(position - n + torch.arange(n)) % capacity]
 
 
-def dead_head_message(method: str, episode: int) -> str:
-    return (f"warning: {method}'s value is exactly 0 on the last {PROBE_STATES} stored states "
+def dead_head_message(method: str, episode: int, states: int) -> str:
+    return (f"warning: {method}'s value is exactly 0 on the last {states} stored states "
             f"at episode {episode}: the ReLU that ends its value head is dead, every gradient "
             "is 0, and this run will not learn (a known hazard of the authors' V >= 0 head; "
             "see docs/training.md, 'GAT-DRL: a value head that can die')")

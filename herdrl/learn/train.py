@@ -303,10 +303,10 @@ class Trainer:
         if self.dead_head_warned or not getattr(self.model, "nonnegative_value", False):
             return
         buf = self.buffer
-        if buf.size and dead_value_head(self.model,
-                                        recent_states(buf.states, buf.position, buf.size)):
+        recent = recent_states(buf.states, buf.position, buf.size) if buf.size else None
+        if recent is not None and dead_value_head(self.model, recent):
             self.dead_head_warned = True
-            message = dead_head_message(self.cfg.method, self.finished)
+            message = dead_head_message(self.cfg.method, self.finished, len(recent))
             (tqdm.write if self._bar is not None else print)(message, file=sys.stderr)
 
     # ---------------------------------------------------------------- persistence
