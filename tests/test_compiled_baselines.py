@@ -57,31 +57,41 @@ def _batch(model, n, b=37, seed=1):
     return torch.randn(b, n, model.input_dim, generator=g), torch.randn(b, generator=g)
 
 
-def _relative_errors(method, scene, name, batch_seed):
-    """(compiled, float32 autograd) max error of gradient `name` against float64 autograd,
-    relative to its largest entry, on batch `batch_seed`."""
+def _step_errors(method, scene, batch_seed: int = 1):
+    """One compiled learning step and autograd's, in float32 and float64, on batch
+    `batch_seed`: (compiled loss, float32 autograd's loss, {parameter: (compiled error,
+    float32 autograd's error)}, (model, reference, flat, states)). An error is the largest
+    deviation from float64 autograd's gradient, relative to that gradient's largest entry (or,
+    where it is zero in exact arithmetic, to the largest entry of all gradients)."""
     variant, humans, others = scene
     model, reference, flat, spans = _pair(method, variant, humans, others)
     exact = copy.deepcopy(reference).double()
     states, targets = _batch(model, humans + others, seed=batch_seed)
-    CompiledValueNet(model, flat).step(states, targets)
-    torch.nn.functional.mse_loss(reference(states), targets).backward()
+    loss = CompiledValueNet(model, flat).step(states, targets)
+    ref_loss = torch.nn.functional.mse_loss(reference(states), targets)
+    ref_loss.backward()
     torch.nn.functional.mse_loss(exact(states.double()), targets.double()).backward()
-    ref = dict(exact.named_parameters())[name].grad
-    offset, size = spans[name]
-    ours = flat.grad[offset:offset + size].view_as(ref).double()
-    scale = ref.abs().max().item()
-    single = dict(reference.named_parameters())[name].grad.double()
-    return ((ours - ref).abs().max().item() / scale,
-            (single - ref).abs().max().item() / scale)
+    grads = {n: p.grad for n, p in exact.named_parameters()}
+    single = {n: p.grad.double() for n, p in reference.named_parameters()}
+    overall = max(g.abs().max().item() for g in grads.values())
+    errors = {}
+    for name, ref in grads.items():
+        offset, size = spans[name]
+        ours = flat.grad[offset:offset + size].view_as(ref).double()
+        scale = ref.abs().max().item()
+        if scale < 1e-6 * overall:  # zero in exact arithmetic: both are rounding
+            scale = overall
+        errors[name] = ((ours - ref).abs().max().item() / scale,
+                        (single[name] - ref).abs().max().item() / scale)
+    return loss, ref_loss.item(), errors, (model, reference, flat, states)
 
 
 def _median_errors(method, scene, name, draws: int = 8):
-    """The medians over `draws` batches of _relative_errors. Where a gradient is a small
-    difference of larger terms, one batch's rounding error is luck: on GAT-DRL's second
+    """The medians over `draws` batches of _step_errors' pair for `name`. Where a gradient is a
+    small difference of larger terms, one batch's rounding error is luck: on GAT-DRL's second
     attention layer (20 humans) the compiled step's error ranged from 0.2x to 7x float32
     autograd's over 8 batches (both up to 1.6e-3), so a single draw cannot rank them."""
-    errors = np.array([_relative_errors(method, scene, name, s) for s in range(1, draws + 1)])
+    errors = np.array([_step_errors(method, scene, s)[2][name] for s in range(1, draws + 1)])
     return tuple(float(v) for v in np.median(errors, axis=0))
 
 
@@ -93,26 +103,9 @@ def test_loss_value_and_every_gradient_equal_autograds(method, scene):
     ill-conditioned (GAT-DRL's second attention layer, whose softmax gradient is a small
     difference of larger terms), no further from it than twice float32 autograd's own error:
     on this batch, or else in the median over 8 batches (_median_errors)."""
-    variant, humans, others = scene
-    model, reference, flat, spans = _pair(method, variant, humans, others)
-    exact = copy.deepcopy(reference).double()
-    states, targets = _batch(model, humans + others)
-    loss = CompiledValueNet(model, flat).step(states, targets)
-    ref_loss = torch.nn.functional.mse_loss(reference(states), targets)
-    ref_loss.backward()
-    torch.nn.functional.mse_loss(exact(states.double()), targets.double()).backward()
-    assert abs(loss - ref_loss.item()) <= 1e-5 * ref_loss.item()
-    grads = {n: p.grad for n, p in exact.named_parameters()}
-    single = {n: p.grad.double() for n, p in reference.named_parameters()}
-    overall = max(g.abs().max().item() for g in grads.values())
-    for name, ref in grads.items():
-        offset, size = spans[name]
-        ours = flat.grad[offset:offset + size].view_as(ref).double()
-        scale = ref.abs().max().item()
-        if scale < 1e-6 * overall:  # zero in exact arithmetic: both are rounding
-            scale = overall
-        err = (ours - ref).abs().max().item() / scale
-        torch_err = (single[name] - ref).abs().max().item() / scale
+    loss, ref_loss, errors, (model, reference, flat, states) = _step_errors(method, scene)
+    assert abs(loss - ref_loss) <= 1e-5 * ref_loss
+    for name, (err, torch_err) in errors.items():
         if err > max(1e-4, 2 * torch_err):  # one draw of an ill-conditioned sum: judge several
             err, torch_err = _median_errors(method, scene, name)
         assert err <= max(1e-4, 2 * torch_err), f"{name}: relative error {err:.2e} " \
