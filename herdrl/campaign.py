@@ -58,6 +58,7 @@ from herdrl.sim.config import HUMANS_AFTER_GOAL_CHOICES, Scenario
 from herdrl.sim.settings import EvalSettings
 from herdrl.util.atomic import FolderBusy, folder_locked, lock_folder
 from herdrl.util.cores import available_cores
+from herdrl.util.provenance import machine_label
 
 ROOT = registry.ROOT
 TABLE2_SCENARIOS = ("5H3O", "5H4O", "5H5O", "6H2O", "7H2O", "8H2O")
@@ -643,13 +644,29 @@ def _best_validation(folder: Path) -> tuple[int | None, float | None]:
     return int(float(best[-1]["episode"])), float(best[-1]["average_return"])
 
 
+def _machines(folder: Path) -> str:
+    """The machines that trained the run in `folder` (config.json: the start, then each
+    resume), in order, repeats of the one before left out; "–" before the run started."""
+    try:
+        info = json.loads((folder / "config.json").read_text())
+    except (OSError, ValueError):
+        return "–"
+    records = [info.get("machine")] + [r.get("machine") for r in info.get("resumed", [])]
+    labels: list[str] = []
+    for record in records:
+        label = machine_label(record)
+        if not labels or labels[-1] != label:
+            labels.append(label)
+    return " → ".join(labels)
+
+
 def runs_table(plan: Plan) -> str:
     """Markdown: every run of the plan with where it stands, its training wall time (from
     train_log.csv: this process's and every resumed one's) and its best validation; totals
     below. What `python -m herdrl campaign PLAN --table FILE` writes."""
     lines = ["| run | profile | state | episodes | training wall time | s / 1000 episodes "
-             "| best validation (episode: average return) |",
-             "|---|---|---|---:|---:|---:|---|"]
+             "| best validation (episode: average return) | machine |",
+             "|---|---|---|---:|---:|---:|---|---|"]
     finished, wall_total = 0, 0.0
     for run in plan.runs:
         status = run_status(run, check_lock=False)
@@ -663,11 +680,14 @@ def runs_table(plan: Plan) -> str:
             f"| {run.scenario} {run.method} seed {run.seed} | {run.profile} | {status.state} "
             f"| {status.episode} / {status.total} "
             f"| {_duration(wall) if wall else '–'} | {f'{1000 * rate:.0f}' if rate else '–'} "
-            f"| {f'{episode}: {ret:.4f}' if episode is not None else '–'} |")
+            f"| {f'{episode}: {ret:.4f}' if episode is not None else '–'} "
+            f"| {_machines(run.folder)} |")
     lines += ["", f"{finished} of {len(plan.runs)} runs finished; their training took "
               f"{_duration(wall_total) if wall_total else '0s'} of wall time in all. Wall times "
-              "are measured on the machine that trained the run (here: 2 cores, often with a "
-              "second run or other work beside it); a resumed run adds up its processes."]
+              "are measured on the machine that trained the run, often with a second run or "
+              "other work beside it; a resumed run adds up its processes, and its machine cell "
+              "lists the machine of each process in turn (\"not recorded\": trained before "
+              "config.json recorded machines)."]
     return "\n".join(lines) + "\n"
 
 

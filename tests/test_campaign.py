@@ -420,14 +420,34 @@ def test_the_runs_table_reports_state_wall_time_and_best_validation(tmp_path, ca
     rows = [line for line in table.splitlines() if line.startswith("| 3H1O")]
     assert len(rows) == 4
     assert rows[0] == ("| 3H1O her-drl seed 0 | paper | finished | 15000 / 15000 | 1h02m "
-                       "| 248 | 7500: 0.7000 |")
+                       "| 248 | 7500: 0.7000 | not recorded |")
     assert rows[1] == (f"| 3H1O {partial.method} seed {partial.seed} | paper | partial "
-                       "| 3000 / 15000 | 10m00s | 200 | – |")
-    assert rows[2].endswith("| not started | 0 / 15000 | – | – | – |")
+                       "| 3000 / 15000 | 10m00s | 200 | – | not recorded |")
+    assert rows[2].endswith("| not started | 0 / 15000 | – | – | – | – |")
     assert "1 of 4 runs finished; their training took 1h02m" in table
     out = tmp_path / "runs.md"
     assert main(["campaign", str(plan_file), "--table", str(out)]) == 0
     assert out.read_text().endswith(table)
+
+
+def test_the_runs_table_names_the_machine_of_each_process_of_a_run(tmp_path):
+    plan_file = tmp_path / "p.toml"
+    plan_file.write_text('runs_dir = "runs"\n[[group]]\nscenario = "3H1O"\n'
+                         'methods = ["her-drl"]\nseeds = [0]\n')
+    run = read_plan(plan_file).runs[0]
+    amd = {"cpu": "AMD EPYC", "vendor": "AuthenticAMD", "isa": "AVX-512", "cores": 2}
+    intel = {"cpu": "Intel Xeon", "vendor": "GenuineIntel", "isa": "AMX", "cores": 2}
+    run.folder.mkdir(parents=True)
+    config = {"train": {"episodes": 15_000}, "machine": amd,
+              "resumed": [{"episode": 100, "machine": amd}, {"episode": 900, "machine": intel},
+                          {"episode": 1200}]}
+    (run.folder / "config.json").write_text(json.dumps(config))
+    assert campaign._machines(run.folder) == (
+        "AMD EPYC, AVX-512, 2 cores → Intel Xeon, AMX, 2 cores → not recorded")
+    config["resumed"] = []
+    (run.folder / "config.json").write_text(json.dumps(config))
+    assert campaign._machines(run.folder) == "AMD EPYC, AVX-512, 2 cores"
+    assert campaign._machines(tmp_path / "nowhere") == "–"
 
 
 def test_the_readme_grid_has_a_column_per_seed_and_the_mean_of_finished_runs(tmp_path):

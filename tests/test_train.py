@@ -31,6 +31,7 @@ from herdrl.sim.config import EnvConfig
 from herdrl.sim.env import VecCrowdEnv
 from herdrl.sim.metrics import EpisodeRecorder
 from herdrl.sim.scenarios import case_seed
+from herdrl.util.provenance import machine
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -201,6 +202,7 @@ def test_a_run_follows_the_schedule(tmp_path):
     config = json.loads((tmp_path / "config.json").read_text())
     assert config["train"]["episodes"] == 16 and config["profile"] == "paper"
     assert "git" in config and "torch" in config["versions"]
+    assert config["machine"] == machine()  # the wall times depend on it
     # best.pt is an ordinary herdrl checkpoint the evaluator can load
     from herdrl.policies.loader import load_policy
 
@@ -357,6 +359,8 @@ def test_sigkill_then_resume_gives_the_uninterrupted_log(tmp_path):
     resumed.run()
     assert log_rows(killed) == log_rows(reference)
     assert log_rows(killed, "val_log.csv") == log_rows(reference, "val_log.csv")
+    resumes = json.loads((killed / "config.json").read_text())["resumed"]
+    assert [(r["episode"], r["machine"]) for r in resumes] == [(done, machine())]
     assert not list(killed.glob(".*.tmp"))
     a = torch.load(reference / "best.pt", weights_only=True)["state_dict"]
     b = torch.load(killed / "best.pt", weights_only=True)["state_dict"]

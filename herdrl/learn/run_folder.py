@@ -37,7 +37,7 @@ from herdrl.sim.env import VecCrowdEnv
 from herdrl.sim.metrics import EpisodeRecorder
 from herdrl.util.atomic import atomic_write, atomic_write_text
 from herdrl.util.paths import portable_path
-from herdrl.util.provenance import git_revision, package_versions
+from herdrl.util.provenance import git_revision, machine, package_versions
 
 LOG_COLUMNS = ("episode", "total_reward", "average_return", "discomfort_steps", "nav_time",
                "steps", "success_rate", "collision_rate", "timeout_rate", "epsilon", "loss",
@@ -224,17 +224,20 @@ class RunFolder:
         return self.path / "last.pt"
 
     def write_config(self, cfg: TrainConfig, action_set: ActionSet, finished: int) -> None:
-        """config.json: written when the run starts; a resume appends (episode, git hash)."""
+        """config.json: written when the run starts; a resume appends (episode, git hash,
+        machine). The machine is recorded because the run's wall times depend on it."""
         path = self.path / "config.json"
         if path.exists() and finished > 0:
             info = json.loads(path.read_text())
-            info.setdefault("resumed", []).append({"episode": finished, "git": git_revision()})
+            info.setdefault("resumed", []).append({"episode": finished, "git": git_revision(),
+                                                   "machine": machine()})
         else:
             info = {"train": asdict(cfg), "profile": cfg.profile,
                     "action_set": f"{len(action_set)} actions "
                                   f"({'holonomic' if action_set.holonomic else 'unicycle'})",
                     "git": git_revision(), "versions": {**package_versions(),
                                                         "torch": torch.__version__},
+                    "machine": machine(),
                     "inferred_choices": "see herdrl/learn/train.py module docstring"}
         atomic_write_text(path, json.dumps(info, indent=2) + "\n")
 

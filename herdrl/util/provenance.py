@@ -1,7 +1,10 @@
-"""Provenance recorded in every result file: the code's git revision and package versions."""
+"""Provenance recorded in every result file: the code's git revision and package versions,
+and, for training runs (whose wall times depend on it), the machine."""
 from __future__ import annotations
 
 import functools
+import os
+import platform
 import subprocess
 from pathlib import Path
 
@@ -42,3 +45,42 @@ def package_versions() -> dict:
     except ImportError:
         pass
     return versions
+
+
+# The widest matrix-product instruction set a CPU flag list names, widest first: what sets
+# this code's float32 and bfloat16 GEMM rates (docs/speed.md).
+_ISA_FLAGS = (("AMX", ("amx_tile", "amx_bf16")), ("AVX-512", ("avx512f",)), ("AVX2", ("avx2",)))
+
+
+def machine_from_cpuinfo(text: str, cores: int | None) -> dict:
+    """The machine record of a Linux /proc/cpuinfo `text`: CPU model and vendor, the widest
+    vector ISA its flags name (AMX, AVX-512, AVX2, or "other"), and the core count."""
+    fields: dict[str, str] = {}
+    for line in text.splitlines():
+        key, sep, value = line.partition(":")
+        if sep and key.strip() not in fields:
+            fields[key.strip()] = " ".join(value.split())
+    flags = set(fields.get("flags", "").split())
+    isa = next((name for name, names in _ISA_FLAGS if flags & set(names)), "other")
+    return {"cpu": fields.get("model name") or platform.processor() or "unknown",
+            "vendor": fields.get("vendor_id", "unknown"), "isa": isa, "cores": cores}
+
+
+@functools.lru_cache(maxsize=1)
+def machine() -> dict:
+    """This machine's record (see machine_from_cpuinfo); the CPU is "unknown" off Linux."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        text = ""
+    return machine_from_cpuinfo(text, os.cpu_count())
+
+
+def machine_label(record: dict | None) -> str:
+    """One line for a machine record, e.g. "AMD EPYC, AVX-512, 2 cores"; "not recorded" for
+    None (run folders written before machines were recorded)."""
+    if not record:
+        return "not recorded"
+    cores = record.get("cores")
+    return f"{record.get('cpu', 'unknown')}, {record.get('isa', 'other')}" + (
+        f", {cores} cores" if cores else "")
