@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import sys
 
+import herdrl  # noqa: F401, I001  (before torch: herdrl/util/mkl_on_amd.py)
 import torch
 
 from herdrl.models import METHODS, MULTI_ONLY, build_model, input_dim

@@ -30,6 +30,7 @@ import time
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
+import herdrl  # noqa: F401, I001  (before torch: herdrl/util/mkl_on_amd.py)
 import torch
 
 from herdrl.models import POSITIONAL

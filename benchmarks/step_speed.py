@@ -32,6 +32,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import numpy as np
+import herdrl  # noqa: F401, I001  (before torch: herdrl/util/mkl_on_amd.py)
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
@@ -40,6 +41,7 @@ from herdrl.models import FRAMES, METHODS, build_model, input_dim
 from herdrl.models.blas import HAVE_BF16_GEMM, HAVE_SGEMM, _scratch, mm
 from herdrl.models.compiled_step import use_compiled_inference
 from herdrl.models.fast_dropout import use_fast_dropout
+from herdrl.util import mkl_on_amd
 from herdrl.util.memory import keep_freed_memory
 from timing import best_median_ms  # benchmarks/timing.py
 
@@ -136,6 +138,7 @@ def main() -> None:
     rates = gemm_rates()
     print("GEMM rate here, (700 x 150) @ (150 x 100): "
           + ", ".join(f"{k} {v:.0f} GFLOP/s" for k, v in rates.items()))
+    print(f"MKL: {mkl_on_amd.STATUS}; its code branch: {mkl_on_amd.mkl_branch()}")
     header = (f"{'method':16s} {'scen':5s} {'MFLOP':>7s} | {'path':18s} {'ms/upd':>7s} "
               f"{'GFLOP/s':>7s} {'x autograd':>10s} | {'act ms/step':>11s} | {'full run':>9s}")
     print(header)

@@ -32,6 +32,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import numpy as np
+import herdrl  # noqa: F401, I001  (before torch: herdrl/util/mkl_on_amd.py)
 import torch
 
 from herdrl.learn.train import TrainConfig, Trainer, validation_summary

@@ -19,6 +19,7 @@ import time
 from dataclasses import asdict, replace
 from pathlib import Path
 
+import herdrl  # noqa: F401, I001  (before torch: herdrl/util/mkl_on_amd.py)
 import torch
 
 from herdrl.evaluation.evaluate import write_results

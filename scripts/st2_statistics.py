@@ -17,6 +17,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import herdrl  # noqa: F401, I001  (before torch: herdrl/util/mkl_on_amd.py)
 import torch
 
 from herdrl.policies.authors import load_authors_model

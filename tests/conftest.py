@@ -12,6 +12,8 @@ from pathlib import Path
 
 import pytest
 
+import herdrl  # noqa: F401  (before torch, as the CLI does: herdrl.util.mkl_on_amd)
+
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
 

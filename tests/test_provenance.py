@@ -30,9 +30,21 @@ def test_a_cpuinfo_without_fields_and_an_unrecorded_machine_say_so():
     assert machine_label(None) == "not recorded"
 
 
-def test_this_machine_has_a_record_with_its_core_count():
+def test_this_machine_has_a_record_with_its_core_count_and_mkl_status():
     import os
+
+    from herdrl.util import mkl_on_amd
 
     record = machine()
     assert record["cores"] == os.cpu_count() and record["isa"] in ("AMX", "AVX-512", "AVX2",
                                                                      "other")
+    assert record["mkl"] == mkl_on_amd.STATUS != "not tried"
+
+
+def test_the_label_says_where_mkl_ran_its_avx512_kernels_on_amd():
+    from herdrl.util.mkl_on_amd import APPLIED
+
+    record = {"cpu": "AMD EPYC", "isa": "AVX-512", "cores": 2, "mkl": APPLIED}
+    assert machine_label(record) == "AMD EPYC, AVX-512, 2 cores, MKL's AVX-512 kernels"
+    record["mkl"] = "off (HERDRL_MKL_ON_AMD=0)"
+    assert machine_label(record) == "AMD EPYC, AVX-512, 2 cores"

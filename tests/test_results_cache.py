@@ -16,6 +16,7 @@ from herdrl.policies.registry import CheckpointRef
 from herdrl.repro import tables as tb
 from herdrl.repro.paper_values import METRICS
 from herdrl.sim.settings import EvalSettings
+from herdrl.util.provenance import machine
 
 
 @pytest.fixture
@@ -60,6 +61,7 @@ def test_compute_then_cache_then_subset(dirs):
     assert meta["cache_key"]["cases"] == 4 and meta["profile"] == "paper"
     assert meta["rebuilt_for"] is None and meta["checkpoint_sha256_16"] == known.sha
     assert meta["skip_finished"] is False  # deterministic: the committed entries' batches
+    assert meta["machine"] == machine()  # its wall time and the kernels that ran
     again = rc.lookup(known, EvalSettings.of("5H2O", cases=4))
     assert again.origin == "cache" and again.summary == first.summary
     # the log says how this call got it; tables say where it is, the same both times

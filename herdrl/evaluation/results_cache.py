@@ -52,6 +52,7 @@ from herdrl.util.atomic import atomic_write, atomic_write_text
 from herdrl.util.cores import available_cores, check_threads
 from herdrl.util.memory import keep_freed_memory
 from herdrl.util.paths import portable_path, scrub
+from herdrl.util.provenance import machine
 
 DEFAULT_CACHE_DIR = ROOT / "data" / "results" / "cache"
 LOCAL_CACHE_DIR = ROOT / "results" / "cache"  # exploratory runs (git-ignored)
@@ -423,7 +424,7 @@ def _compute(path: Path, key: CacheKey, settings: EvalSettings, directory: Path,
             "checkpoint_source": scrub(meta.get("source")), "torch_seed": torch_seed,
             "num_envs": num_envs, "dropout_masks": loaded.dropout_masks,
             "skip_finished": skip, "forward_threads": threads, "trained_on": trained,
-            "rebuilt_for": loaded.rebuilt_for, "wall_time_s": seconds,
+            "rebuilt_for": loaded.rebuilt_for, "wall_time_s": seconds, "machine": machine(),
             "evaluated_at": datetime.now(UTC).isoformat(timespec="seconds"),
             "cache_key": asdict(key)}
     csv_path = directory / f"{key.stem}.csv"

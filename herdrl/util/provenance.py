@@ -68,19 +68,28 @@ def machine_from_cpuinfo(text: str, cores: int | None) -> dict:
 
 @functools.lru_cache(maxsize=1)
 def machine() -> dict:
-    """This machine's record (see machine_from_cpuinfo); the CPU is "unknown" off Linux."""
+    """This machine's record (see machine_from_cpuinfo; the CPU is "unknown" off Linux) and
+    what herdrl.util.mkl_on_amd did ("mkl") and the kernels MKL picked ("mkl_branch"): they set
+    how fast the matrix products ran."""
+    from herdrl.util import mkl_on_amd
+
     try:
         text = Path("/proc/cpuinfo").read_text()
     except OSError:
         text = ""
-    return machine_from_cpuinfo(text, os.cpu_count())
+    return {**machine_from_cpuinfo(text, os.cpu_count()), "mkl": mkl_on_amd.STATUS,
+            "mkl_branch": mkl_on_amd.mkl_branch()}
 
 
 def machine_label(record: dict | None) -> str:
-    """One line for a machine record, e.g. "AMD EPYC, AVX-512, 2 cores"; "not recorded" for
-    None (run folders written before machines were recorded)."""
+    """One line for a machine record, e.g. "AMD EPYC, AVX-512, 2 cores" (+ ", MKL's AVX-512
+    kernels" where herdrl.util.mkl_on_amd applied); "not recorded" for None (run folders
+    written before machines were recorded)."""
     if not record:
         return "not recorded"
+    from herdrl.util.mkl_on_amd import APPLIED
+
     cores = record.get("cores")
-    return f"{record.get('cpu', 'unknown')}, {record.get('isa', 'other')}" + (
-        f", {cores} cores" if cores else "")
+    return (f"{record.get('cpu', 'unknown')}, {record.get('isa', 'other')}"
+            + (f", {cores} cores" if cores else "")
+            + (", MKL's AVX-512 kernels" if record.get("mkl") == APPLIED else ""))
