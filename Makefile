@@ -48,9 +48,11 @@ bench: setup
 
 # Time 500 training episodes per method (HeR-DRL, LM-SARL: ~5 min) and extrapolate to the full
 # schedule. ST2 costs ~7 s per episode here, so it gets 50 episodes and validates on 10 cases,
-# scaled to 100 (~6 min).
+# scaled to 100 (~6 min). mkl_on_amd.py: the learning steps with and without MKL's AVX-512
+# kernels on AMD CPUs (herdrl/util/mkl_on_amd.py; ratios ~1 elsewhere, ~3 min).
 bench-train: setup
 	$(PY) benchmarks/step_speed.py
+	$(PY) benchmarks/mkl_on_amd.py
 	$(PY) benchmarks/train_speed.py --episodes 500 --methods her-drl lm-sarl lstm-rl
 	$(PY) benchmarks/train_speed.py --episodes 50 --methods st2 --val-cases 10
 
