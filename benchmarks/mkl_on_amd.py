@@ -17,7 +17,10 @@ import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-ROW = re.compile(r"^(?:(\S+)\s+(\S+)\s+[\d.]+\s*)?\|\s*(.+?)\s{2,}([\d.]+)\s+[\d.]+\s+[\d.]+x")
+# a row of step_speed.py's table: "method scen MFLOP | path ms/upd GFLOP/s ratio x | ...", the
+# method, scenario and MFLOP only on a method's first row
+ROW = re.compile(r"^\s*(?:(\S+)\s+(\S+)\s+[\d.]+\s*)?\|\s*(.+?)\s{2,}([\d.]+)\s+[\d.]+"
+                 r"\s+[\d.]+x")
 
 
 def step_table(setting: str, extra: list[str]) -> tuple[str, dict]:
@@ -25,13 +28,18 @@ def step_table(setting: str, extra: list[str]) -> tuple[str, dict]:
            "OMP_WAIT_POLICY": "PASSIVE"}
     out = subprocess.run([sys.executable, str(HERE / "step_speed.py"), *extra], env=env,
                          capture_output=True, text=True, check=True).stdout
+    return out, step_times(out)
+
+
+def step_times(table: str) -> dict:
+    """{(method, scenario, path): ms per update} of a step_speed.py table."""
     times, where = {}, None
-    for line in out.splitlines():
+    for line in table.splitlines():
         m = ROW.match(line)
         if m:
             where = (m.group(1), m.group(2)) if m.group(1) else where
             times[(*where, m.group(3).strip())] = float(m.group(4))
-    return out, times
+    return times
 
 
 def main() -> None:
