@@ -240,3 +240,17 @@ def test_several_seeds_of_a_method_become_a_band(tmp_path):
     assert "ours her-drl, mean of seeds 0, 1, 2 (band: min-max)" in labels
     assert not any(label.startswith("ours her-drl seed") for label in labels)
     plt.close(fig)
+
+
+def test_the_legend_fits_the_figure_with_a_band_for_every_method(tmp_path):
+    methods = ["her-drl", "hor-drl", "her-drl-nocate", "hor-drl-nocate", "lm-sarl", "lstm-rl",
+               "gat-drl"]
+    for method in methods:
+        for seed in (0, 1, 2):
+            write_run(tmp_path, method=method, seed=seed)
+    fig = plot_training_curves("multi", find_runs(tmp_path), {})
+    (legend,) = fig.legends
+    assert len(legend.get_texts()) >= len(methods)
+    box = legend.get_window_extent(fig.canvas.get_renderer())
+    assert box.x0 >= 0 and box.x1 <= fig.get_figwidth() * fig.dpi  # no label cut off
+    plt.close(fig)

@@ -372,11 +372,7 @@ def plot_training_curves(variant: str, runs: list[Run], authors: dict[str, pd.Da
     if any(r.val is not None and "best" in r.val.columns for r in runs):
         handles.append(Line2D([], [], color="0.5", ls="none", marker="*", ms=10, mec="black",
                               mew=0.6, label="ours, best validation return (best.pt)"))
-    columns = 5 if bands else 6  # a band's label is longer
-    if handles:
-        fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), columns),
-                   fontsize=8,
-                   frameon=False)
+    columns = _legend(fig, handles)
     scenario = TRAIN_SCENARIO[variant]
     what = (f"{len(runs)} run{'s' if len(runs) > 1 else ''} of ours" if runs
             else "no run of ours yet")
@@ -390,6 +386,22 @@ def plot_training_curves(variant: str, runs: list[Run], authors: dict[str, pd.Da
     rows = -(-len(handles) // columns) if handles else 0
     fig.tight_layout(rect=(0, 0.035 * rows + 0.01, 1, top))
     return fig
+
+
+def _legend(fig, handles: list, most: int = 6) -> int:
+    """A figure legend under the panels with as many columns (at most `most`) as fit the
+    figure's width; returns the column count (1 where there are no handles)."""
+    if not handles:
+        return 1
+    width = fig.get_figwidth() * fig.dpi
+    renderer = fig.canvas.get_renderer()
+    for columns in range(min(len(handles), most), 0, -1):
+        legend = fig.legend(handles=handles, loc="lower center", ncol=columns, fontsize=8,
+                            frameon=False)
+        if legend.get_window_extent(renderer).width <= 0.98 * width or columns == 1:
+            return columns
+        legend.remove()
+    return 1
 
 
 def _draw_band(ax, band: SeedBand, col: str, smooth: int) -> None:
