@@ -46,6 +46,17 @@ BRANCHES = {1: "BRANCH_OFF", 2: "AUTO (generic code: not an Intel CPU)", 3: "COM
             11: "AVX512_MIC", 12: "AVX512", 13: "AVX512_MIC_E1", 14: "AVX512_E1"}
 
 
+def cpuinfo_fields(text: str) -> dict[str, str]:
+    """The fields of the first processor in a Linux /proc/cpuinfo `text`, runs of whitespace
+    in each value squeezed to one space."""
+    fields: dict[str, str] = {}
+    for line in text.splitlines():
+        key, sep, value = line.partition(":")
+        if sep and key.strip() not in fields:
+            fields[key.strip()] = " ".join(value.split())
+    return fields
+
+
 def decide(cpuinfo: str, env: dict, torch_loaded: bool, system: str = "Linux",
            machine: str = "x86_64") -> str:
     """'' where the library should be loaded, else why not (one line)."""
@@ -53,11 +64,7 @@ def decide(cpuinfo: str, env: dict, torch_loaded: bool, system: str = "Linux",
         return f"off ({ENV}={env[ENV]})"
     if (system, machine) != ("Linux", "x86_64"):
         return f"not needed on {system} {machine}"
-    fields: dict[str, str] = {}
-    for line in cpuinfo.splitlines():
-        key, sep, value = line.partition(":")
-        if sep and key.strip() not in fields:
-            fields[key.strip()] = value.strip()
+    fields = cpuinfo_fields(cpuinfo)
     vendor = fields.get("vendor_id", "unknown")
     if vendor != "AuthenticAMD":
         return f"not needed on a {vendor} CPU"

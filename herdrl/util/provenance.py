@@ -55,11 +55,9 @@ _ISA_FLAGS = (("AMX", ("amx_tile", "amx_bf16")), ("AVX-512", ("avx512f",)), ("AV
 def machine_from_cpuinfo(text: str, cores: int | None) -> dict:
     """The machine record of a Linux /proc/cpuinfo `text`: CPU model and vendor, the widest
     vector ISA its flags name (AMX, AVX-512, AVX2, or "other"), and the core count."""
-    fields: dict[str, str] = {}
-    for line in text.splitlines():
-        key, sep, value = line.partition(":")
-        if sep and key.strip() not in fields:
-            fields[key.strip()] = " ".join(value.split())
+    from herdrl.util.mkl_on_amd import cpuinfo_fields
+
+    fields = cpuinfo_fields(text)
     flags = set(fields.get("flags", "").split())
     isa = next((name for name, names in _ISA_FLAGS if flags & set(names)), "other")
     return {"cpu": fields.get("model name") or platform.processor() or "unknown",
