@@ -50,7 +50,7 @@ def test_the_committed_plan_is_the_papers_campaign():
             assert r.folder == (registry.RUNS_DIR / r.scenario / r.method / "authors-profile"
                                 / f"seed{r.seed}") and not r.registered
     ev = plan.evaluation
-    assert (ev.cases, ev.st2_cases, ev.settings, ev.table2) == (1000, 100,
+    assert (ev.cases, ev.st2_cases, ev.settings, ev.table2) == (1000, 1000,
                                                                 ("new-goal", "stop"), True)
     multi = next(r for r in runs if r.scenario == "5H2O" and r.method == "her-drl")
     assert len(ev.targets(multi)) == 14
