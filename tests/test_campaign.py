@@ -56,8 +56,8 @@ def test_the_committed_plan_is_the_papers_campaign():
     assert len(ev.targets(multi)) == 14
     assert EvalSettings(Scenario(8, 2), "stop", cases=1000) in ev.targets(multi)
     st2 = next(r for r in runs if r.scenario == "5H" and r.method == "st2")
-    assert ev.targets(st2) == [EvalSettings(Scenario(5), "new-goal", cases=100),
-                               EvalSettings(Scenario(5), "stop", cases=100)]
+    assert ev.targets(st2) == [EvalSettings(Scenario(5), "new-goal", cases=1000),
+                               EvalSettings(Scenario(5), "stop", cases=1000)]
 
 
 def test_a_runs_train_arguments_are_the_train_command():
