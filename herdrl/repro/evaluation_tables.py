@@ -23,7 +23,7 @@ TABLE_II_TITLE = ("Table II: multi-robot navigation, checkpoints trained on 5H2O
                   "of humans (H) and other robots (O)")
 TABLE_I_PENDING = "python -m herdrl.repro.reproduce table1 computes it"
 TABLE_II_PENDING = "python -m herdrl.repro.reproduce table2 computes it"
-ST2_PENDING = "ST2: ~10 min per 100 cases; make tables TABLE_PARAMS= computes them"
+ST2_PENDING = "ST2: ~10-15 min per 1000 cases; make tables TABLE_PARAMS= computes them"
 
 
 @dataclass(frozen=True)
