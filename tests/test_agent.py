@@ -181,3 +181,33 @@ def test_skipping_finished_environments_changes_no_episode():
     b = run_episodes(every, "3H1O", range(7), num_envs=4, progress=False, skip_finished=True)
     assert [r.__dict__ for r in a] == [r.__dict__ for r in b]
     assert rows["skip"] < rows["all"]
+
+
+def test_st2_without_dropout_encodes_history_once_and_acts_as_torchs_layers(monkeypatch):
+    """A paper-profile ST2 in eval mode with the compiled forward: its frame-stack policy
+    computes each environment's history frames once (value_with_history), and the episodes are
+    those of torch's layers (near-ties settled by torch, as load_policy sets it)."""
+    from herdrl.models import build_model, compiled_step
+    from herdrl.models.blas import HAVE_SGEMM
+    from herdrl.policies.loader import TIE_MARGIN
+    from herdrl.policies.value_policy import value_policy_for
+    from herdrl.sim.rollout import run_episodes
+
+    if not HAVE_SGEMM:
+        pytest.skip("this torch build exports no sgemm_")
+    torch.manual_seed(2)
+    model = build_model("st2", "multi", 3, 1, authors_attention=False).eval()
+    reference = value_policy_for(model, "st2", "multi", "paper")
+    want = run_episodes(reference, "3H1O", range(4), num_envs=4, progress=False)
+    calls = []
+    shared = compiled_step.packed_value_with_history
+    monkeypatch.setattr(compiled_step, "packed_value_with_history",
+                        lambda *a: calls.append(a[2].shape) or shared(*a))
+    assert compiled_step.use_compiled_inference(model)
+    fast = value_policy_for(model, "st2", "multi", "paper")
+    fast.tie_margin = TIE_MARGIN
+    got = run_episodes(fast, "3H1O", range(4), num_envs=4, progress=False)
+    assert [r.__dict__ for r in got] == [r.__dict__ for r in want]
+    assert calls and all(shape[1] == 81 for shape in calls)
+    # the last step's action values (the same states): within the compiled forward's rounding
+    torch.testing.assert_close(fast.last_values, reference.last_values, rtol=0, atol=1e-5)

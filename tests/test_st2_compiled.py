@@ -172,3 +172,71 @@ def test_values_shared_out_among_threads_draw_the_masks_of_one_call(authors):
     torch.manual_seed(5)
     twice = CompiledValueNet(model, flat, threads=2).value(torch.cat([states[:96]] * 2))
     assert not torch.equal(twice[:96], twice[96:])
+
+
+def _stacks(model, n, envs, actions, seed=3):
+    g = torch.Generator().manual_seed(seed)
+    history = torch.randn(envs, 2, n, model.input_dim, generator=g)
+    lookahead = torch.randn(envs, actions, n, model.input_dim, generator=g)
+    stacks = torch.cat([history[:, None].expand(-1, actions, -1, -1, -1), lookahead[:, :, None]],
+                       dim=2)
+    return history, lookahead, stacks
+
+
+@pytest.mark.parametrize("authors", ATTENTIONS, ids=ATTENTION_IDS)
+@pytest.mark.parametrize("scene", SCENES, ids=IDS)
+def test_history_encoded_once_gives_the_values_of_the_whole_stacks(scene, authors):
+    variant, humans, others = scene
+    model, _, flat, _ = _pair(variant, humans, others, authors=authors)
+    model.eval()
+    n = 1 + humans + others
+    history, lookahead, stacks = _stacks(model, n, envs=5, actions=81)  # 405: 9 chunks of 48
+    net = CompiledValueNet(model, flat)
+    whole = net.value(stacks.reshape(-1, 3, n, model.input_dim)).reshape(5, 81)
+    shared = net.value_with_history(history, lookahead)
+    assert shared.shape == (5, 81)
+    assert (shared - whole).abs().max().item() <= 1e-6
+    with torch.no_grad():
+        want = model.double()(stacks.double().reshape(-1, 3, n, model.input_dim)).reshape(5, 81)
+    assert ((shared.double() - want).abs().max() / want.abs().max()).item() <= 1e-5
+    # another history for one environment changes that environment's values only
+    history2 = history.clone()
+    history2[2] += 1.0
+    moved = CompiledValueNet(model.float(), flat).value_with_history(history2, lookahead)
+    changed = (moved != shared).any(dim=1)
+    assert changed.tolist() == [False, False, True, False, False]
+
+
+def test_history_values_are_the_same_bits_for_every_thread_count():
+    model, _, flat, _ = _pair("multi", 5, 2)
+    model.eval()
+    history, lookahead, _ = _stacks(model, 8, envs=3, actions=81)
+    one = CompiledValueNet(model, flat).value_with_history(history, lookahead)
+    for threads in (2, 3):
+        got = CompiledValueNet(model, flat, threads=threads).value_with_history(history, lookahead)
+        assert torch.equal(got, one), threads
+
+
+def test_history_values_refuse_dropout_and_bad_shapes():
+    model, _, flat, _ = _pair("multi", 5, 2)
+    history, lookahead, _ = _stacks(model, 8, envs=2, actions=4)
+    net = CompiledValueNet(model, flat)
+    with pytest.raises(ValueError, match="without dropout"):
+        net.value_with_history(history, lookahead)  # training mode: dropout on
+    model.eval()
+    with pytest.raises(ValueError, match="expects history"):
+        net.value_with_history(history[:, :1], lookahead)
+    with pytest.raises(ValueError, match="expects history"):
+        net.value_with_history(history, lookahead[:1])
+    with pytest.raises(ValueError, match="expects history"):
+        net.value_with_history(history[:, :, :7], lookahead)
+    # through the model: only where the compiled forward runs without dropout
+    assert model.value_with_history(history, lookahead) is None  # compiled forward off
+    from herdrl.models.compiled_step import use_compiled_inference
+    assert use_compiled_inference(model)
+    with torch.no_grad():
+        got = model.value_with_history(history, lookahead)
+        model.train()
+        assert model.value_with_history(history, lookahead) is None
+    model.eval()
+    assert torch.equal(got, net.value_with_history(history, lookahead))

@@ -191,6 +191,47 @@ class CompiledValueNet:
         return torch.from_numpy(out)
 
 
+    def value_with_history(self, history: torch.Tensor, lookahead: torch.Tensor,
+                           P: np.ndarray | None = None) -> torch.Tensor:
+        """ST2 without dropout: V (E, A) of the stacks [history[e], lookahead[e, a]], history
+        (E, 2, N, D) and lookahead (E, A, N, D), each environment's history frames encoded
+        once (st2_compiled.value_shared). Chunks and threads as in value()."""
+        if self.frames == 1:
+            raise ValueError(f"{self.model.name} takes no frame history")
+        if self.model.training and self.model.embedding_dropout.p > 0:
+            raise ValueError("value_with_history computes V without dropout: each candidate "
+                             "would need its own masks (call model.eval())")
+        d = self.model.input_dim
+        if history.dim() != 4 or history.shape[1] != self.frames - 1 or lookahead.dim() != 4 \
+                or history.shape[0] != lookahead.shape[0] \
+                or history.shape[2] != lookahead.shape[2] or history.shape[2] < 1 \
+                or history.shape[3] != d or lookahead.shape[3] != d:
+            raise ValueError(f"{self.model.name} expects history (E, {self.frames - 1}, N, {d}) "
+                             f"and lookahead (E, A, N, {d}) frames, got {tuple(history.shape)} "
+                             f"and {tuple(lookahead.shape)}")
+        if history.dtype != torch.float32 or lookahead.dtype != torch.float32:
+            raise ValueError(f"{self.model.name} (compiled) expects float32 rows, got "
+                             f"{history.dtype} and {lookahead.dtype}")
+        P = self.P if P is None else P
+        num_env, num_act = lookahead.shape[:2]
+        if num_env * num_act == 0:
+            return torch.zeros(num_env, num_act)
+        tokens = self.kernel.history_tokens(history.detach().contiguous().numpy(), P,
+                                            *self.layout)
+        L = lookahead.detach().reshape(num_env * num_act, *lookahead.shape[2:]).contiguous()
+        L = L.numpy()
+        env_of = np.repeat(np.arange(num_env, dtype=np.int64), num_act)
+        out = np.empty(L.shape[0], np.float32)
+        step = ST2_CHUNK * max(1, -(-L.shape[0] // (ST2_CHUNK * self.threads)))
+
+        def part(i):
+            j = min(L.shape[0], i + step)
+            out[i:j] = self.kernel.value_shared(tokens, L, env_of, P, *self.layout,
+                                                chunk=ST2_CHUNK, start=i, stop=j)
+        run_parts(part, range(0, L.shape[0], step), self.threads)
+        return torch.from_numpy(out).reshape(num_env, num_act)
+
+
 def use_compiled_inference(model: nn.Module, precision: str = "float32",
                            methods=FASTER_INFERENCE, threads: int = 1) -> bool:
     """Let `model` compute V without gradients through the compiled forward if it is one of
@@ -209,14 +250,26 @@ def use_compiled_inference(model: nn.Module, precision: str = "float32",
     return True
 
 
-def packed_value(model: nn.Module, states: torch.Tensor) -> torch.Tensor:
-    """V(states) through the compiled forward (in the precision use_compiled_inference set),
-    with the model's current weights packed into the flat layout on this call (so no copy
-    can go stale)."""
+def _packed(model: nn.Module) -> tuple[CompiledValueNet, np.ndarray]:
+    """The model's CompiledValueNet (made once, in the precision and threads
+    use_compiled_inference set) and its current weights packed into the flat layout on this
+    call (so no copy can go stale)."""
     net = model.__dict__.get("_compiled_net")
     if net is None:
         net = model.__dict__["_compiled_net"] = CompiledValueNet(
             model, precision=model.__dict__.get("_compiled_precision", "float32"),
             threads=model.__dict__.get("_compiled_threads", 1))
-    flat = torch.cat([p.detach().reshape(-1) for p in model.parameters()])
-    return net.value(states, flat.numpy())
+    return net, torch.cat([p.detach().reshape(-1) for p in model.parameters()]).numpy()
+
+
+def packed_value(model: nn.Module, states: torch.Tensor) -> torch.Tensor:
+    """V(states) through the model's compiled forward with its current weights."""
+    net, flat = _packed(model)
+    return net.value(states, flat)
+
+
+def packed_value_with_history(model: nn.Module, history: torch.Tensor,
+                              lookahead: torch.Tensor) -> torch.Tensor:
+    """ST2's CompiledValueNet.value_with_history with the model's current weights."""
+    net, flat = _packed(model)
+    return net.value_with_history(history, lookahead, flat)

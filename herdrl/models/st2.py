@@ -125,6 +125,20 @@ class ST2(nn.Module):
         # True: V without gradients through the compiled forward (use_compiled_inference)
         self.compiled_inference = False
 
+    def value_with_history(self, history: torch.Tensor,
+                           lookahead: torch.Tensor) -> torch.Tensor | None:
+        """V (E, A) of the stacks [history[e], lookahead[e, a]] (history (E, 2, N, D), lookahead
+        (E, A, N, D)) through the compiled forward, which encodes each environment's history
+        frames once for all its candidates; None where that does not apply (the compiled
+        forward off, gradients wanted, or dropout on: then each candidate draws its own masks,
+        as the authors' code does)."""
+        if not getattr(self, "compiled_inference", False) or torch.is_grad_enabled() or (
+                self.training and self.embedding_dropout.p > 0):
+            return None
+        from herdrl.models.compiled_step import packed_value_with_history
+
+        return packed_value_with_history(self, history, lookahead)
+
     def forward(self, frames: torch.Tensor) -> torch.Tensor:
         if frames.dim() != 4 or frames.shape[1] != FRAMES or frames.shape[-1] != self.input_dim:
             raise ValueError(f"st2 expects frames of shape (B, {FRAMES}, N, {self.input_dim}), "

@@ -407,6 +407,37 @@ def _temporal_to_spatial(x, b, n, c):
 
 
 @njit(cache=True)
+def _pool_head(P, lin, out_t, robot, n, low, s):
+    """V of b samples from the temporal block's output (b, n, 3) tokens and the newest frame's
+    self parts robot (b, SELF_DIM); returns what the backward needs, V last."""
+    b = robot.shape[0]
+    c = lin[EMB, OUT]
+    width = c + SELF_DIM
+    zin = np.zeros(b * width, np.float32)
+    inv = np.float32(1.0 / (FRAMES * n))
+    for i in range(b):
+        acc = zin[i * width:i * width + c]
+        for r in range(FRAMES * n):
+            add_into(acc, out_t[(i * FRAMES * n + r) * c:(i * FRAMES * n + r + 1) * c])
+        for j in range(c):
+            acc[j] *= inv
+        for j in range(SELF_DIM):
+            zin[i * width + c + j] = robot[i, j]
+    h0 = linear(P, lin[H0], zin, b, low, s)
+    pre0 = h0.copy()
+    cdf0 = np.empty(h0.size, np.float32)
+    pdf0 = np.empty(h0.size, np.float32)
+    _gelu(h0, cdf0, pdf0, s)
+    h1 = linear(P, lin[H1], h0, b, low, s)
+    pre1 = h1.copy()
+    cdf1 = np.empty(h1.size, np.float32)
+    pdf1 = np.empty(h1.size, np.float32)
+    _gelu(h1, cdf1, pdf1, s)
+    v = linear(P, lin[H2], h1, b, low, s)
+    return zin, h0, pre0, cdf0, pdf0, h1, pre1, cdf1, pdf1, v
+
+
+@njit(cache=True)
 def _forward(X, P, lin, norms, threshold, scale, low, uniform, drop, seeds, sample0, s):
     b, n = X.shape[0], X.shape[2]
     c = lin[EMB, OUT]
@@ -422,29 +453,9 @@ def _forward(X, P, lin, norms, threshold, scale, low, uniform, drop, seeds, samp
     xt = _spatial_to_temporal(sp[0], b, n, c)
     tp = _block(P, lin, norms, 1, xt, b * n, FRAMES, drop, seeds, sample0, n, threshold,
                 scale, low, uniform, s)
-    width = c + SELF_DIM
-    zin = np.zeros(b * width, np.float32)
-    inv = np.float32(1.0 / (FRAMES * n))
-    out_t = tp[0]
-    for i in range(b):
-        acc = zin[i * width:i * width + c]
-        for r in range(FRAMES * n):
-            add_into(acc, out_t[(i * FRAMES * n + r) * c:(i * FRAMES * n + r + 1) * c])
-        for j in range(c):
-            acc[j] *= inv
-        for j in range(SELF_DIM):
-            zin[i * width + c + j] = X[i, FRAMES - 1, 0, j]
-    h0 = linear(P, lin[H0], zin, b, low, s)
-    pre0 = h0.copy()
-    cdf0 = np.empty(h0.size, np.float32)
-    pdf0 = np.empty(h0.size, np.float32)
-    _gelu(h0, cdf0, pdf0, s)
-    h1 = linear(P, lin[H1], h0, b, low, s)
-    pre1 = h1.copy()
-    cdf1 = np.empty(h1.size, np.float32)
-    pdf1 = np.empty(h1.size, np.float32)
-    _gelu(h1, cdf1, pdf1, s)
-    v = linear(P, lin[H2], h1, b, low, s)
+    robot = np.ascontiguousarray(X[:, FRAMES - 1, 0, :SELF_DIM])
+    zin, h0, pre0, cdf0, pdf0, h1, pre1, cdf1, pdf1, v = _pool_head(P, lin, tp[0], robot, n,
+                                                                   low, s)
     return x0, emask, sp, tp, zin, h0, pre0, cdf0, pdf0, h1, pre1, cdf1, pdf1, v
 
 
@@ -471,6 +482,65 @@ def value(X, P, lin, norms, threshold, scale, low, uniform=False, drop=False, se
         seeds = np.zeros(SEEDS, np.uint64)
     return _value(X, P, lin, norms, threshold, scale, low, uniform, drop, seeds, chunk,
                   sample0)
+
+
+@njit(cache=True)
+def _spatial(F, P, lin, norms, threshold, scale, low, uniform, s):
+    """The embedding and spatial block without dropout of frames F (f, N, D): (f, N) tokens."""
+    f, n = F.shape[0], F.shape[1]
+    e = linear(P, lin[EMB], F.ravel(), f * n, low, s)
+    return _block(P, lin, norms, 0, e, f, n, False, np.zeros(SEEDS, np.uint64), 0, 1,
+                  threshold, scale, low, uniform, s)[0]
+
+
+@njit(cache=True, nogil=True)
+def _value_shared(Hs, L, env_of, P, lin, norms, threshold, scale, low, uniform, chunk, start,
+                  stop):
+    """V of samples start..stop-1 of L (S, N, D), the lookahead frames, sample q's history
+    being the spatial tokens Hs of environment env_of[q] (E, 2, N, c)."""
+    s = _scratch()
+    n = L.shape[1]
+    c = lin[EMB, OUT]
+    out = np.empty(stop - start, np.float32)
+    for i in range(start, stop, chunk):
+        j = min(stop, i + chunk)
+        b = j - i
+        spl = _spatial(np.ascontiguousarray(L[i:j]), P, lin, norms, threshold, scale, low,
+                       uniform, s)
+        xt = np.empty(b * n * FRAMES * c, np.float32)  # (b, n, t) tokens
+        for q in range(b):
+            e = env_of[i + q]
+            for k in range(n):
+                dst = (q * n + k) * FRAMES * c
+                xt[dst:dst + c] = Hs[e, 0, k]
+                xt[dst + c:dst + 2 * c] = Hs[e, 1, k]
+                xt[dst + 2 * c:dst + 3 * c] = spl[(q * n + k) * c:(q * n + k + 1) * c]
+        tp = _block(P, lin, norms, 1, xt, b * n, FRAMES, False, np.zeros(SEEDS, np.uint64), 0,
+                    n, threshold, scale, low, uniform, s)
+        robot = np.ascontiguousarray(L[i:j, 0, :SELF_DIM])
+        out[i - start:j - start] = _pool_head(P, lin, tp[0], robot, n, low, s)[-1]
+    return out
+
+
+def history_tokens(H, P, lin, norms, threshold, scale, low, uniform=False):
+    """The spatial block's tokens (E, 2, N, c) of the history frames H (E, 2, N, D), without
+    dropout: what value_shared reuses for every candidate of an environment."""
+    e, t, n = H.shape[:3]
+    tokens = _spatial(np.ascontiguousarray(H).reshape(e * t, n, H.shape[3]), P, lin, norms,
+                      threshold, scale, low, uniform, _scratch())
+    return tokens.reshape(e, t, n, lin[EMB, OUT])
+
+
+def value_shared(Hs, L, env_of, P, lin, norms, threshold, scale, low, uniform=False,
+                 chunk=48, start=0, stop=None):
+    """V without dropout (eval mode) of samples start..stop-1 of the lookahead frames L
+    (S, N, D), sample q's two history frames being environment env_of[q]'s, whose spatial
+    tokens Hs (history_tokens) are computed once for all its candidates. The spatial block sees
+    each frame alone, so this is the value of the stacked frames (value), with a third of
+    the spatial work; `chunk` samples per pass."""
+    stop = L.shape[0] if stop is None else stop
+    return _value_shared(np.ascontiguousarray(Hs), L, env_of, P, lin, norms, threshold, scale,
+                         low, uniform, chunk, start, stop)
 
 
 @njit(cache=True)

@@ -68,11 +68,16 @@ class ValuePolicy:
             q[ids] = self._values(rows[ids], rewards[ids])
         return q
 
-    def _values(self, rows: torch.Tensor, rewards: torch.Tensor) -> torch.Tensor:
+    def state_values(self, rows: torch.Tensor) -> torch.Tensor:
+        """V (E, A) of the candidate next states rows (E, A, ...), without gradients."""
         num_env, num_act = rows.shape[:2]
         with torch.no_grad():
-            v = self.model(rows.reshape(num_env * num_act, *rows.shape[2:]))
-        q = rewards + v.reshape(num_env, num_act) * self.discount
+            return self.model(rows.reshape(num_env * num_act, *rows.shape[2:])).reshape(
+                num_env, num_act)
+
+    def _values(self, rows: torch.Tensor, rewards: torch.Tensor) -> torch.Tensor:
+        num_env, num_act = rows.shape[:2]
+        q = rewards + self.state_values(rows) * self.discount
         if self.tie_margin is not None and getattr(self.model, "compiled_inference", False) \
                 and num_act > 1:
             top2 = torch.topk(q, 2, dim=1).values
@@ -122,6 +127,8 @@ class FrameStackValuePolicy(ValuePolicy):
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
+        # encode the history frames once per environment where the model can (state_values)
+        self.share_history = True
         self._prev_pos: np.ndarray | None = None  # (E, M, 2) o_{t-1}
         self._prev_vel: np.ndarray | None = None
         self._fresh: np.ndarray | None = None  # (E,) True right after reset
@@ -134,6 +141,19 @@ class FrameStackValuePolicy(ValuePolicy):
             self._fresh = None  # a new run with more environments: model_inputs starts afresh
         else:
             self._fresh[ids] = True
+
+    def state_values(self, rows: torch.Tensor) -> torch.Tensor:
+        """V (E, A) of the stacks rows (E, A, 3, M, D). A model with `value_with_history` (ST2)
+        computes an environment's two history frames, the same for all its actions, once
+        where it can (no dropout) unless share_history is False; otherwise each stack goes
+        through the model whole."""
+        shared = getattr(self.model, "value_with_history", None)
+        if shared is not None and self.share_history:
+            with torch.no_grad():
+                v = shared(rows[:, 0, :-1], rows[:, :, -1])
+            if v is not None:
+                return v
+        return super().state_values(rows)
 
     def model_inputs(self, state: JointState, look: Lookahead) -> torch.Tensor:
         """(E, A, 3, M, D): two history frames shared by all actions, then the lookahead."""
