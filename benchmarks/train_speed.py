@@ -166,7 +166,9 @@ def main() -> None:
         a = AUTHORS_SINGLE_HOURS.get(r["method"])
         print(f"{r['method']:<11} | {r['est_min']:>14.0f} min | "
               f"{f'{a:.1f} h' if a else 'unknown':>10}")
-    print("targets (issue 4): 15,000-episode HeR-DRL 5H2O <= 20 min; 10,000 single <= 15 min")
+    print("targets (speed issue): 15,000-episode 5H2O run: HeR/HoR-DRL and their -nocate "
+          "variants <= 20 min,\n  LM-SARL, LSTM-RL, GAT-DRL <= 30 min, ST2 <= 3 h; "
+          "10,000-episode 5H run: LM-SARL, LSTM-RL, GAT-DRL <= 20 min")
 
 
 if __name__ == "__main__":
