@@ -189,7 +189,7 @@ def test_history_encoded_once_gives_the_values_of_the_whole_stacks(scene, author
     variant, humans, others = scene
     model, _, flat, _ = _pair(variant, humans, others, authors=authors)
     model.eval()
-    n = 1 + humans + others
+    n = humans + others  # one row per other agent
     history, lookahead, stacks = _stacks(model, n, envs=5, actions=81)  # 405: 9 chunks of 48
     net = CompiledValueNet(model, flat)
     whole = net.value(stacks.reshape(-1, 3, n, model.input_dim)).reshape(5, 81)
@@ -210,7 +210,7 @@ def test_history_encoded_once_gives_the_values_of_the_whole_stacks(scene, author
 def test_history_values_are_the_same_bits_for_every_thread_count():
     model, _, flat, _ = _pair("multi", 5, 2)
     model.eval()
-    history, lookahead, _ = _stacks(model, 8, envs=3, actions=81)
+    history, lookahead, _ = _stacks(model, 7, envs=3, actions=81)
     one = CompiledValueNet(model, flat).value_with_history(history, lookahead)
     for threads in (2, 3):
         got = CompiledValueNet(model, flat, threads=threads).value_with_history(history, lookahead)
@@ -219,7 +219,7 @@ def test_history_values_are_the_same_bits_for_every_thread_count():
 
 def test_history_values_refuse_dropout_and_bad_shapes():
     model, _, flat, _ = _pair("multi", 5, 2)
-    history, lookahead, _ = _stacks(model, 8, envs=2, actions=4)
+    history, lookahead, _ = _stacks(model, 7, envs=2, actions=4)
     net = CompiledValueNet(model, flat)
     with pytest.raises(ValueError, match="without dropout"):
         net.value_with_history(history, lookahead)  # training mode: dropout on
@@ -229,7 +229,7 @@ def test_history_values_refuse_dropout_and_bad_shapes():
     with pytest.raises(ValueError, match="expects history"):
         net.value_with_history(history, lookahead[:1])
     with pytest.raises(ValueError, match="expects history"):
-        net.value_with_history(history[:, :, :7], lookahead)
+        net.value_with_history(history[:, :, :6], lookahead)
     # through the model: only where the compiled forward runs without dropout
     assert model.value_with_history(history, lookahead) is None  # compiled forward off
     from herdrl.models.compiled_step import use_compiled_inference
