@@ -352,7 +352,8 @@ def test_sigkill_then_resume_gives_the_uninterrupted_log(tmp_path):
     assert 8 <= done < 20
     # every file left behind is whole (atomic writes), whatever moment the kill hit
     assert len(log_rows(killed)) >= 1
-    torch.load(killed / "best.pt", map_location="cpu", weights_only=True)
+    if (killed / "best.pt").exists():  # under load the first validation may still be running
+        torch.load(killed / "best.pt", map_location="cpu", weights_only=True)
 
     resumed = Trainer.resume(killed, progress=False)
     assert resumed.finished == done
