@@ -44,7 +44,7 @@ bench: setup
 	$(PY) benchmarks/env_speed.py
 	$(PY) benchmarks/orca_speed.py
 	$(PY) benchmarks/update_speed.py
-	$(PY) benchmarks/eval_speed.py --cases 1000
+	$(PY) benchmarks/eval_speed.py --cases 1000 --st2-eval-mode
 
 # Time 500 training episodes per method (HeR-DRL, LM-SARL: ~5 min) and extrapolate to the full
 # schedule. ST2 costs ~7 s per episode here, so it gets 50 episodes and validates on 10 cases,
