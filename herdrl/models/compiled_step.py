@@ -190,7 +190,6 @@ class CompiledValueNet:
         run_parts(part, range(0, x.shape[0], step), self.threads)
         return torch.from_numpy(out)
 
-
     def value_with_history(self, history: torch.Tensor, lookahead: torch.Tensor,
                            P: np.ndarray | None = None) -> torch.Tensor:
         """ST2 without dropout: V (E, A) of the stacks [history[e], lookahead[e, a]], history
@@ -218,8 +217,7 @@ class CompiledValueNet:
             return torch.zeros(num_env, num_act)
         tokens = self.kernel.history_tokens(history.detach().contiguous().numpy(), P,
                                             *self.layout)
-        L = lookahead.detach().reshape(num_env * num_act, *lookahead.shape[2:]).contiguous()
-        L = L.numpy()
+        L = lookahead.detach().reshape(num_env * num_act, *lookahead.shape[2:]).contiguous().numpy()
         env_of = np.repeat(np.arange(num_env, dtype=np.int64), num_act)
         out = np.empty(L.shape[0], np.float32)
         step = ST2_CHUNK * max(1, -(-L.shape[0] // (ST2_CHUNK * self.threads)))
