@@ -117,7 +117,15 @@ def test_a_method_the_source_may_leave_out_is_left_out_and_named():
     lenient = cl.MeasuredSource("lenient", records, resamples=300, may_leave_out=("st2",))
     found = cl.check(best, lenient)
     assert found.verdict == f"{cl.SUPPORTED} without ST2", found
-    assert "ST2 left out: no result yet" in found.text
+    assert "ST2 left out: no ST2 result on 5H" in found.text
+    # over seeds, ST2 with one seed (its others still training) is left out, saying why
+    one_st2 = cl.SeedsSource("seeds", {**{k: [v, v] for k, v in records.items()},
+                                       ("st2", "5H"): [_records(1000, 0, 0)]},
+                             resamples=300, may_leave_out=("st2",))
+    found = cl.check(best, one_st2)
+    assert found.verdict == f"{cl.SUPPORTED} without ST2", found
+    assert ("ST2 left out: 1 training seed(s) of ST2 on 5H; a seed-level estimate needs 2"
+            in found.text)
     # the same claim, now with an ST2 better than HeR-DRL: not left out, and it decides
     records[("st2", "5H")] = _records(1000, 0, 0)
     with_st2 = cl.MeasuredSource("with", records, resamples=300, may_leave_out=("st2",))

@@ -341,14 +341,12 @@ def test_seed_mean_row_replaces_seed_rows_in_markdown_not_in_csv(tmp_path):
                                                  "cached", per_seed[1])], [0, 1])
 
 
-def test_evaluation_rows_add_a_seed_mean_per_setting(monkeypatch):
+def _seeded_rows(monkeypatch, outcomes):
+    """evaluation_rows of HeR-DRL 5H with ours' seeds giving `outcomes` (seed -> statuses)."""
     from types import SimpleNamespace
 
     from herdrl.evaluation import results_cache as rc
 
-    outcomes = {0: ["success", "success", "collision", "success"],
-                1: ["success", "timeout", "success", "success"],
-                2: ["success", "success", "success", "success"]}
     known = [SimpleNamespace(seed=s, label=f"ours seed {s}") for s in outcomes]
 
     def lookup(k, evaluation, *, compute):
@@ -359,12 +357,31 @@ def test_evaluation_rows_add_a_seed_mean_per_setting(monkeypatch):
     monkeypatch.setattr(rc, "known_checkpoints",
                         lambda method, variant, source: known if source == "ours" else [])
     monkeypatch.setattr(rc, "lookup", lookup)
-    rows = tb.evaluation_rows("5H", "her-drl", "single", EvalSettings.of("5H", cases=4),
+    return tb.evaluation_rows("5H", "her-drl", "single", EvalSettings.of("5H", cases=4),
                               table="I", sources=("ours",), resamples=200,
                               log=lambda *_: None)
+
+
+def test_evaluation_rows_add_a_seed_mean_per_setting(monkeypatch):
+    rows = _seeded_rows(monkeypatch, {0: ["success", "success", "collision", "success"],
+                                      1: ["success", "timeout", "success", "success"],
+                                      2: ["success", "success", "success", "success"]})
     shown = [(r.source, r.setting) for r in rows if not r.detail]
     assert shown == [("paper", ""), (tb.SEED_MEAN, "new-goal"), (tb.SEED_MEAN, "stop")]
     mean = rows[4]
     assert [r.source for r in rows[1:4]] == ["ours seed 0", "ours seed 1", "ours seed 2"]
     assert mean.values["success_rate"] == pytest.approx(100 * (3 / 4 + 3 / 4 + 1) / 3)
     assert mean.extra["seeds"] == "0 1 2"
+
+
+def test_evaluation_rows_show_a_lone_seed_as_itself(monkeypatch):
+    """One training seed (ST2 while its other seeds train): no seed mean, whose interval
+    would need two; the seed's own row is shown, with intervals over the test cases."""
+    rows = _seeded_rows(monkeypatch, {0: ["success", "success", "collision", "success"]})
+    assert [(r.source, r.setting, r.detail) for r in rows] == [
+        ("paper", "", False), ("ours seed 0", "new-goal", False),
+        ("ours seed 0", "stop", False)]
+    lone = rows[1]
+    assert lone.values["success_rate"] == pytest.approx(75.0)
+    low, high = lone.ci["success_rate"]
+    assert low < 75.0 < high

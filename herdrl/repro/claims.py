@@ -534,6 +534,7 @@ def check(claim: Claim, source) -> Finding:
     result there, the claim is checked again without it (the verdict and text say which);
     any other missing result makes it `not evaluated`."""
     left_out: list[str] = []
+    reasons: list[str] = []  # why each left-out method is missing
     while True:
         view = source
         if left_out:
@@ -544,13 +545,14 @@ def check(claim: Claim, source) -> Finding:
         except Missing as why:
             if why.method in getattr(source, "may_leave_out", ()) and why.method not in left_out:
                 left_out.append(why.method)
+                reasons.append(str(why))
                 continue
             return Finding(NOT_EVALUATED, str(why))
         if not left_out:
             return found
         names = " and ".join(_name(m) for m in left_out)
         return Finding(f"{found.verdict} without {names}",
-                       f"{found.text}; {names} left out: no result yet")
+                       f"{found.text}; {names} left out: {'; '.join(reasons)}")
 
 
 @dataclass(frozen=True)
