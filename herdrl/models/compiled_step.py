@@ -194,7 +194,8 @@ class CompiledValueNet:
                            P: np.ndarray | None = None) -> torch.Tensor:
         """ST2 without dropout: V (E, A) of the stacks [history[e], lookahead[e, a]], history
         (E, 2, N, D) and lookahead (E, A, N, D), each environment's history frames encoded
-        once (st2_compiled.value_shared). Chunks and threads as in value()."""
+        once (st2_compiled.value_shared: their spatial tokens and the temporal block's q, k, v
+        of those tokens). Chunks and threads as in value()."""
         if self.frames == 1:
             raise ValueError(f"{self.model.name} takes no frame history")
         if self.model.training and self.model.embedding_dropout.p > 0:
@@ -215,7 +216,7 @@ class CompiledValueNet:
         num_env, num_act = lookahead.shape[:2]
         if num_env * num_act == 0:
             return torch.zeros(num_env, num_act)
-        tokens = self.kernel.history_tokens(history.detach().contiguous().numpy(), P,
+        shared = self.kernel.history_tokens(history.detach().contiguous().numpy(), P,
                                             *self.layout)
         L = lookahead.detach().reshape(num_env * num_act, *lookahead.shape[2:]).contiguous().numpy()
         env_of = np.repeat(np.arange(num_env, dtype=np.int64), num_act)
@@ -224,7 +225,7 @@ class CompiledValueNet:
 
         def part(i):
             j = min(L.shape[0], i + step)
-            out[i:j] = self.kernel.value_shared(tokens, L, env_of, P, *self.layout,
+            out[i:j] = self.kernel.value_shared(shared, L, env_of, P, *self.layout,
                                                 chunk=ST2_CHUNK, start=i, stop=j)
         run_parts(part, range(0, L.shape[0], step), self.threads)
         return torch.from_numpy(out).reshape(num_env, num_act)

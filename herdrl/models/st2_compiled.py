@@ -272,35 +272,47 @@ def _attention_backward(qkv, seqs, length, c, pw, amask, dz, dqkv, uniform):
 
 
 @njit(cache=True)
-def _block(P, lin, norms, blk, x, seqs, length, drop, seeds, sample0, per_sample_seqs,
-           threshold, scale, low, uniform, s):
-    """One transformer block over `seqs` sequences of `length` tokens; returns its output and
-    what the backward needs. sample0: the first sample's index in the whole batch (dropout
-    masks are indexed from there, so that chunks draw what one call would)."""
+def _block_qkv(P, lin, norms, blk, x, rows, low, uniform, s):
+    """A block's first step over `rows` tokens x: a = LN1(x) (with what its backward needs)
+    and [q k v] = a Wqkv^T + b; with the authors' attention only v (q and k stay 0: nothing
+    reads them). Each token's q, k and v are its own: computed once, they serve every
+    sequence the token is in."""
     c = lin[EMB, OUT]
-    rows = seqs * length
-    qkv_l, out_l, fc1_l, fc2_l = lin[S_QKV + 4 * blk], lin[S_OUT + 4 * blk], \
-        lin[S_FC1 + 4 * blk], lin[S_FC2 + 4 * blk]
-    hidden = fc1_l[OUT]
-    tok0 = sample0 * per_sample_seqs * length  # first token of this call in the whole batch
-    none = np.empty(0, np.float32)
+    qkv_l = lin[S_QKV + 4 * blk]
     a = np.empty(rows * c, np.float32)
     a_xh = np.empty(rows * c, np.float32)
     a_rs = np.empty(rows, np.float32)
     _layer_norm(P, norms[3 * blk], x, rows, c, a, a_xh, a_rs)
-    pw = np.empty(seqs * HEADS * length * length, np.float32)
-    if uniform:  # the authors' attention: every weight 1/L, and only v = the last c outputs
+    if uniform:
         v_l = qkv_l.copy()
         v_l[W] += 2 * c * v_l[IN]
         v_l[B] += 2 * c
         v_l[OUT] = c
         v = linear(P, v_l, a, rows, low, s)
-        qkv = np.zeros(rows * 3 * c, np.float32)  # q and k stay 0: nothing reads them
+        qkv = np.zeros(rows * 3 * c, np.float32)
         for r in range(rows):
             qkv[r * 3 * c + 2 * c:(r + 1) * 3 * c] = v[r * c:(r + 1) * c]
-        pw[:] = np.float32(1.0 / length)
     else:
         qkv = linear(P, qkv_l, a, rows, low, s)
+    return a, a_xh, a_rs, qkv
+
+
+@njit(cache=True)
+def _block_after_qkv(P, lin, norms, blk, x, qkv, seqs, length, drop, seeds, sample0,
+                     per_sample_seqs, threshold, scale, low, uniform, s):
+    """The rest of a block over `seqs` sequences of `length` tokens x, given their [q k v]
+    (_block_qkv): attention, output projection, residual, MLP, residual, LN3; returns the
+    output and what the backward needs."""
+    c = lin[EMB, OUT]
+    rows = seqs * length
+    out_l, fc1_l, fc2_l = lin[S_OUT + 4 * blk], lin[S_FC1 + 4 * blk], lin[S_FC2 + 4 * blk]
+    hidden = fc1_l[OUT]
+    tok0 = sample0 * per_sample_seqs * length  # first token of this call in the whole batch
+    none = np.empty(0, np.float32)
+    pw = np.empty(seqs * HEADS * length * length, np.float32)
+    if uniform:  # the authors' attention: every weight 1/L
+        pw[:] = np.float32(1.0 / length)
+    else:
         _attention(qkv, seqs, length, c, pw, s)
     amask = none
     pk = pw
@@ -341,6 +353,20 @@ def _block(P, lin, norms, blk, x, seqs, length, drop, seeds, sample0, per_sample
     y_xh = np.empty(rows * c, np.float32)
     y_rs = np.empty(rows, np.float32)
     _layer_norm(P, norms[3 * blk + 2], w, rows, c, out, y_xh, y_rs)
+    return (out, pw, amask, z, omask, m, m_xh, m_rs, pre, u, cdf, pdf, gmask, wmask, y_xh,
+            y_rs)
+
+
+@njit(cache=True)
+def _block(P, lin, norms, blk, x, seqs, length, drop, seeds, sample0, per_sample_seqs,
+           threshold, scale, low, uniform, s):
+    """One transformer block over `seqs` sequences of `length` tokens; returns its output and
+    what the backward needs. sample0: the first sample's index in the whole batch (dropout
+    masks are indexed from there, so that chunks draw what one call would)."""
+    a, a_xh, a_rs, qkv = _block_qkv(P, lin, norms, blk, x, seqs * length, low, uniform, s)
+    (out, pw, amask, z, omask, m, m_xh, m_rs, pre, u, cdf, pdf, gmask, wmask, y_xh,
+     y_rs) = _block_after_qkv(P, lin, norms, blk, x, qkv, seqs, length, drop, seeds, sample0,
+                              per_sample_seqs, threshold, scale, low, uniform, s)
     return (out, a, a_xh, a_rs, qkv, pw, amask, z, omask, m, m_xh, m_rs, pre, u, cdf, pdf,
             gmask, wmask, y_xh, y_rs)
 
@@ -494,10 +520,11 @@ def _spatial(F, P, lin, norms, threshold, scale, low, uniform, s):
 
 
 @njit(cache=True, nogil=True)
-def _value_shared(Hs, L, env_of, P, lin, norms, threshold, scale, low, uniform, chunk, start,
-                  stop):
+def _value_shared(Hs, Hqkv, L, env_of, P, lin, norms, threshold, scale, low, uniform, chunk,
+                  start, stop):
     """V of samples start..stop-1 of L (S, N, D), the lookahead frames, sample q's history
-    being the spatial tokens Hs of environment env_of[q] (E, 2, N, c)."""
+    being environment env_of[q]'s spatial tokens Hs (E, 2, N, c) and their temporal [q k v]
+    Hqkv (E, 2, N, 3c; not read with the authors' uniform attention)."""
     s = _scratch()
     n = L.shape[1]
     c = lin[EMB, OUT]
@@ -515,32 +542,58 @@ def _value_shared(Hs, L, env_of, P, lin, norms, threshold, scale, low, uniform, 
                 xt[dst:dst + c] = Hs[e, 0, k]
                 xt[dst + c:dst + 2 * c] = Hs[e, 1, k]
                 xt[dst + 2 * c:dst + 3 * c] = spl[(q * n + k) * c:(q * n + k + 1) * c]
-        tp = _block(P, lin, norms, 1, xt, b * n, FRAMES, False, np.zeros(SEEDS, np.uint64), 0,
-                    n, threshold, scale, low, uniform, s)
+        no_drop = np.zeros(SEEDS, np.uint64)
+        if uniform:  # only v, a third of qkv: copying the history's costs what it saves
+            out_t = _block(P, lin, norms, 1, xt, b * n, FRAMES, False, no_drop, 0, n,
+                           threshold, scale, low, uniform, s)[0]
+        else:
+            lqkv = _block_qkv(P, lin, norms, 1, spl, b * n, low, uniform, s)[3]
+            qkv = np.empty(b * n * FRAMES * 3 * c, np.float32)  # xt's [q k v]
+            w = 3 * c
+            for q in range(b):
+                e = env_of[i + q]
+                for k in range(n):
+                    r = q * n + k
+                    dst = r * FRAMES * w
+                    qkv[dst:dst + w] = Hqkv[e, 0, k]
+                    qkv[dst + w:dst + 2 * w] = Hqkv[e, 1, k]
+                    qkv[dst + 2 * w:dst + 3 * w] = lqkv[r * w:(r + 1) * w]
+            out_t = _block_after_qkv(P, lin, norms, 1, xt, qkv, b * n, FRAMES, False, no_drop,
+                                     0, n, threshold, scale, low, uniform, s)[0]
         robot = np.ascontiguousarray(L[i:j, 0, :SELF_DIM])
-        out[i - start:j - start] = _pool_head(P, lin, tp[0], robot, n, low, s)[-1]
+        out[i - start:j - start] = _pool_head(P, lin, out_t, robot, n, low, s)[-1]
     return out
 
 
 def history_tokens(H, P, lin, norms, threshold, scale, low, uniform=False):
-    """The spatial block's tokens (E, 2, N, c) of the history frames H (E, 2, N, D), without
-    dropout: what value_shared reuses for every candidate of an environment."""
+    """What value_shared reuses for every candidate of an environment, from its history
+    frames H (E, 2, N, D), without dropout: the spatial block's tokens (E, 2, N, c) and the
+    temporal block's [q k v] of those tokens (E, 2, N, 3c; none, (E, 2, N, 0), with the
+    authors' uniform attention)."""
     e, t, n = H.shape[:3]
+    c = lin[EMB, OUT]
+    s = _scratch()
     tokens = _spatial(np.ascontiguousarray(H).reshape(e * t, n, H.shape[3]), P, lin, norms,
-                      threshold, scale, low, uniform, _scratch())
-    return tokens.reshape(e, t, n, lin[EMB, OUT])
+                      threshold, scale, low, uniform, s)
+    if uniform:  # value_shared reads no history q, k, v there
+        return tokens.reshape(e, t, n, c), np.zeros((e, t, n, 0), np.float32)
+    qkv = _block_qkv(P, lin, norms, 1, tokens, e * t * n, low, uniform, s)[3]
+    return tokens.reshape(e, t, n, c), qkv.reshape(e, t, n, 3 * c)
 
 
-def value_shared(Hs, L, env_of, P, lin, norms, threshold, scale, low, uniform=False,
+def value_shared(history, L, env_of, P, lin, norms, threshold, scale, low, uniform=False,
                  chunk=48, start=0, stop=None):
     """V without dropout (eval mode) of samples start..stop-1 of the lookahead frames L
     (S, N, D), sample q's two history frames being environment env_of[q]'s, whose spatial
-    tokens Hs (history_tokens) are computed once for all its candidates. The spatial block sees
-    each frame alone, so this is the value of the stacked frames (value), with a third of
-    the spatial work; `chunk` samples per pass."""
+    tokens and temporal [q k v] (`history`, from history_tokens) are computed once for all its
+    candidates. The spatial block sees each frame alone and q, k, v are per token, so this is
+    the value of the stacked frames (value), with a third of the spatial work and (paper
+    attention) of the temporal block's first LayerNorm and qkv product; `chunk` samples per
+    pass."""
+    tokens, qkv = history
     stop = L.shape[0] if stop is None else stop
-    return _value_shared(np.ascontiguousarray(Hs), L, env_of, P, lin, norms, threshold, scale,
-                         low, uniform, chunk, start, stop)
+    return _value_shared(np.ascontiguousarray(tokens), np.ascontiguousarray(qkv), L, env_of, P,
+                         lin, norms, threshold, scale, low, uniform, chunk, start, stop)
 
 
 @njit(cache=True)
