@@ -15,9 +15,11 @@ import math
 import numpy as np
 import pytest
 import torch
+from numba import njit
 
 from herdrl.learn.updates import CompiledUpdate, make_update
 from herdrl.models import build_model
+from herdrl.models import st2_compiled as st2c
 from herdrl.models.blas import HAVE_SGEMM, _scratch, erf_, vexp_
 from herdrl.models.compiled_step import CompiledValueNet, parameter_order
 from herdrl.models.fast_dropout import use_fast_dropout
@@ -240,3 +242,106 @@ def test_history_values_refuse_dropout_and_bad_shapes():
         assert model.value_with_history(history, lookahead) is None
     model.eval()
     assert torch.equal(got, net.value_with_history(history, lookahead))
+
+
+# The loops st2_compiled's LayerNorm and GELU replaced: one row at a time, each sum in strict
+# j order, GELU over the whole array. The faster versions must give their bits exactly.
+@njit(cache=True)
+def _strict_layer_norm(g, b, x, rows, c):
+    y, xh, rstd = np.empty_like(x), np.empty_like(x), np.empty(rows, np.float32)
+    inv_c = np.float32(1.0 / c)
+    for r in range(rows):
+        row = x[r * c:(r + 1) * c]
+        mean = np.float32(0.0)
+        for j in range(c):
+            mean += row[j]
+        mean *= inv_c
+        var = np.float32(0.0)
+        for j in range(c):
+            d = row[j] - mean
+            var += d * d
+        s = np.float32(1.0) / np.sqrt(var * inv_c + st2c.LN_EPS)
+        rstd[r] = s
+        for j in range(c):
+            v = (row[j] - mean) * s
+            xh[r * c + j] = v
+            y[r * c + j] = v * g[j] + b[j]
+    return y, xh, rstd
+
+
+@njit(cache=True)
+def _strict_layer_norm_backward(g, dy, xh, rstd, rows, c, dg, db, dx):
+    inv_c = np.float32(1.0 / c)
+    dxh = np.empty(c, np.float32)
+    for r in range(rows):
+        m1 = np.float32(0.0)
+        m2 = np.float32(0.0)
+        for j in range(c):
+            d, x = dy[r * c + j], xh[r * c + j]
+            dg[j] += d * x
+            db[j] += d
+            v = d * g[j]
+            dxh[j] = v
+            m1 += v
+            m2 += v * x
+        m1 *= inv_c
+        m2 *= inv_c
+        for j in range(c):
+            dx[r * c + j] += rstd[r] * (dxh[j] - m1 - xh[r * c + j] * m2)
+
+
+def _bits(a):
+    return np.ascontiguousarray(a).view(np.uint32)
+
+
+@pytest.mark.parametrize("rows", [1, 7, 8, 9, 23, 2100, 2101])
+def test_layer_norm_gives_the_bits_of_the_row_by_row_loop(rows):
+    rng = np.random.default_rng(rows)
+    c = 128
+    P = rng.standard_normal(2 * c).astype(np.float32)
+    norm = np.array([0, c], np.int64)
+    # rows of different offsets and spreads, where the order of a sum shows in its last bits
+    x = (rng.standard_normal((rows, c)) * rng.uniform(0.01, 50, (rows, 1))
+         + rng.uniform(-20, 20, (rows, 1))).astype(np.float32).ravel()
+    y, xh, rstd = np.empty_like(x), np.empty_like(x), np.empty(rows, np.float32)
+    st2c._layer_norm(P, norm, x, rows, c, y, xh, rstd)
+    want = _strict_layer_norm(P[:c], P[c:], x, rows, c)
+    for got, ref in zip((y, xh, rstd), want):
+        assert np.array_equal(_bits(got), _bits(ref))
+
+    dy = rng.standard_normal(rows * c).astype(np.float32)
+    G0 = rng.standard_normal(2 * c).astype(np.float32)
+    dx0 = rng.standard_normal(rows * c).astype(np.float32)
+    G, dx = G0.copy(), dx0.copy()
+    st2c._layer_norm_backward(P, G, norm, dy, xh, rstd, rows, c, dx, True)
+    dg, db, dx_ref = G0[:c].copy(), G0[c:].copy(), dx0.copy()
+    _strict_layer_norm_backward(P[:c], dy, xh, rstd, rows, c, dg, db, dx_ref)
+    assert np.array_equal(_bits(G), _bits(np.concatenate([dg, db])))
+    assert np.array_equal(_bits(dx), _bits(dx_ref))
+    fresh = np.full_like(dx, np.nan)  # accumulate=False overwrites every entry
+    st2c._layer_norm_backward(P, G0.copy(), norm, dy, xh, rstd, rows, c, fresh, False)
+    dx_zero = np.zeros_like(dx0)
+    _strict_layer_norm_backward(P[:c], dy, xh, rstd, rows, c, dg.copy(), db.copy(), dx_zero)
+    assert np.array_equal(_bits(fresh), _bits(dx_zero))
+
+
+@pytest.mark.parametrize("n", [0, 1, 2047, 2048, 2049, 3 * 2048 + 5])
+def test_gelu_in_chunks_gives_the_bits_of_whole_array_passes(n):
+    rng = np.random.default_rng(n)
+    # with |u| > 13, phi(u)'s exponent is floored (EXP_FLOOR)
+    u = (rng.standard_normal(n) * rng.choice([0.1, 3.0, 20.0], n)).astype(np.float32)
+    s = _scratch()
+    half = np.float32(0.5)
+    cdf = np.empty_like(u)
+    erf_(u * st2c._SQRT_HALF, cdf, s)
+    cdf = half + half * cdf
+    pdf = np.maximum(-half * u * u, st2c.EXP_FLOOR)
+    vexp_(pdf, s)
+    pdf = pdf * st2c._INV_SQRT_2PI
+    got, du = u.copy(), np.empty_like(u)
+    st2c._gelu(got, du, s)
+    assert np.array_equal(_bits(got), _bits(u * cdf))
+    assert np.array_equal(_bits(du), _bits(cdf + u * pdf))
+    inference = u.copy()  # no derivative wanted: the same outputs
+    st2c._gelu(inference, np.empty(0, np.float32), s)
+    assert np.array_equal(_bits(inference), _bits(got))

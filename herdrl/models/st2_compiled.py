@@ -78,28 +78,95 @@ def layout(model, spans: dict, precision: str = "float32") -> tuple:
     return lin, norms, threshold, scale, precision == "bfloat16", bool(model.authors_attention)
 
 
+# LayerNorm's sums run in strict order (j = 0, 1, ..., c - 1), the order of the scalar loop
+# they replaced, so that its results are bitwise those of that loop. One row's sum is a chain
+# of dependent adds, bound by the add's latency; _sums8 runs eight rows' chains side by side,
+# each in its own order, which took the forward from 0.32 to 0.18 ms and the backward from
+# 0.38 to 0.21 ms for 2100 x 128 rows (same bits).
+GROUP = 8
+
+
+@njit(cache=True, inline="always")
+def _sums8(x, r0, c, mu, out):
+    """out[t] = sum over j of x[r0 + t, j] (mu empty) or of (x[r0 + t, j] - mu[t])**2, for
+    the eight rows t = 0..7 of the row-major (rows, c) buffer x, each sum in j order."""
+    b = r0 * c
+    x0, x1, x2, x3 = x[b:b + c], x[b + c:b + 2 * c], x[b + 2 * c:b + 3 * c], \
+        x[b + 3 * c:b + 4 * c]
+    x4, x5, x6, x7 = x[b + 4 * c:b + 5 * c], x[b + 5 * c:b + 6 * c], x[b + 6 * c:b + 7 * c], \
+        x[b + 7 * c:b + 8 * c]
+    a0 = a1 = a2 = a3 = a4 = a5 = a6 = a7 = np.float32(0.0)
+    if mu.size:
+        m0, m1, m2, m3, m4, m5, m6, m7 = mu[0], mu[1], mu[2], mu[3], mu[4], mu[5], mu[6], mu[7]
+        for j in range(c):
+            d0, d1, d2, d3 = x0[j] - m0, x1[j] - m1, x2[j] - m2, x3[j] - m3
+            d4, d5, d6, d7 = x4[j] - m4, x5[j] - m5, x6[j] - m6, x7[j] - m7
+            a0 += d0 * d0
+            a1 += d1 * d1
+            a2 += d2 * d2
+            a3 += d3 * d3
+            a4 += d4 * d4
+            a5 += d5 * d5
+            a6 += d6 * d6
+            a7 += d7 * d7
+    else:
+        for j in range(c):
+            a0 += x0[j]
+            a1 += x1[j]
+            a2 += x2[j]
+            a3 += x3[j]
+            a4 += x4[j]
+            a5 += x5[j]
+            a6 += x6[j]
+            a7 += x7[j]
+    out[0], out[1], out[2], out[3] = a0, a1, a2, a3
+    out[4], out[5], out[6], out[7] = a4, a5, a6, a7
+
+
+@njit(cache=True)
+def _row_sums(x, r0, n, c, mu, out):
+    """_sums8 for n rows from r0: eight at a time, a last group of n < 8 one row at a time."""
+    if n == GROUP:
+        _sums8(x, r0, c, mu, out)
+        return
+    for t in range(n):
+        row = x[(r0 + t) * c:(r0 + t + 1) * c]
+        acc = np.float32(0.0)
+        if mu.size:
+            m = mu[t]
+            for j in range(c):
+                d = row[j] - m
+                acc += d * d
+        else:
+            for j in range(c):
+                acc += row[j]
+        out[t] = acc
+
+
 @njit(cache=True)
 def _layer_norm(P, norm, x, rows, c, y, xh, rstd):
     """y = LN(x) (rows, c) with weight/bias at norm; keeps x-hat and 1/std for the backward."""
     g, b = P[norm[0]:norm[0] + c], P[norm[1]:norm[1] + c]
     inv_c = np.float32(1.0 / c)
-    for r in range(rows):
-        row = x[r * c:(r + 1) * c]
-        mean = np.float32(0.0)
-        for j in range(c):
-            mean += row[j]
-        mean *= inv_c
-        var = np.float32(0.0)
-        for j in range(c):
-            d = row[j] - mean
-            var += d * d
-        s = np.float32(1.0) / np.sqrt(var * inv_c + LN_EPS)
-        rstd[r] = s
-        xr, yr = xh[r * c:(r + 1) * c], y[r * c:(r + 1) * c]
-        for j in range(c):
-            v = (row[j] - mean) * s
-            xr[j] = v
-            yr[j] = v * g[j] + b[j]
+    none = np.empty(0, np.float32)
+    mean = np.empty(GROUP, np.float32)
+    var = np.empty(GROUP, np.float32)
+    for r0 in range(0, rows, GROUP):
+        n = min(GROUP, rows - r0)
+        _row_sums(x, r0, n, c, none, mean)
+        for t in range(n):
+            mean[t] *= inv_c
+        _row_sums(x, r0, n, c, mean, var)
+        for t in range(n):
+            r = r0 + t
+            s = np.float32(1.0) / np.sqrt(var[t] * inv_c + LN_EPS)
+            rstd[r] = s
+            mu = mean[t]
+            row, xr, yr = x[r * c:(r + 1) * c], xh[r * c:(r + 1) * c], y[r * c:(r + 1) * c]
+            for j in range(c):
+                v = (row[j] - mu) * s
+                xr[j] = v
+                yr[j] = v * g[j] + b[j]
 
 
 @njit(cache=True)
@@ -108,28 +175,35 @@ def _layer_norm_backward(P, G, norm, dy, xh, rstd, rows, c, dx, accumulate):
     g = P[norm[0]:norm[0] + c]
     dg, db = G[norm[0]:norm[0] + c], G[norm[1]:norm[1] + c]
     inv_c = np.float32(1.0 / c)
-    dxh = np.empty(c, np.float32)
-    for r in range(rows):
-        d, xr = dy[r * c:(r + 1) * c], xh[r * c:(r + 1) * c]
-        m1 = np.float32(0.0)
-        m2 = np.float32(0.0)
-        for j in range(c):
-            dg[j] += d[j] * xr[j]
-            db[j] += d[j]
-            v = d[j] * g[j]
-            dxh[j] = v
-            m1 += v
-            m2 += v * xr[j]
-        m1 *= inv_c
-        m2 *= inv_c
-        s = rstd[r]
-        out = dx[r * c:(r + 1) * c]
-        if accumulate:
+    none = np.empty(0, np.float32)
+    v = np.empty(GROUP * c, np.float32)  # dy * g, for a group of rows
+    w = np.empty(GROUP * c, np.float32)  # dy * g * x-hat
+    m1 = np.empty(GROUP, np.float32)
+    m2 = np.empty(GROUP, np.float32)
+    for r0 in range(0, rows, GROUP):
+        n = min(GROUP, rows - r0)
+        for t in range(n):
+            r = r0 + t
+            d, xr = dy[r * c:(r + 1) * c], xh[r * c:(r + 1) * c]
+            vt, wt = v[t * c:(t + 1) * c], w[t * c:(t + 1) * c]
             for j in range(c):
-                out[j] += s * (dxh[j] - m1 - xr[j] * m2)
-        else:
-            for j in range(c):
-                out[j] = s * (dxh[j] - m1 - xr[j] * m2)
+                dg[j] += d[j] * xr[j]
+                db[j] += d[j]
+                vj = d[j] * g[j]
+                vt[j] = vj
+                wt[j] = vj * xr[j]
+        _row_sums(v, 0, n, c, none, m1)
+        _row_sums(w, 0, n, c, none, m2)
+        for t in range(n):
+            r = r0 + t
+            a1, a2, s = m1[t] * inv_c, m2[t] * inv_c, rstd[r]
+            xr, vt, out = xh[r * c:(r + 1) * c], v[t * c:(t + 1) * c], dx[r * c:(r + 1) * c]
+            if accumulate:
+                for j in range(c):
+                    out[j] += s * (vt[j] - a1 - xr[j] * a2)
+            else:
+                for j in range(c):
+                    out[j] = s * (vt[j] - a1 - xr[j] * a2)
 
 
 # exp's argument is floored here: MKL's vector exp takes a slow path (~200 ns per element
@@ -141,28 +215,45 @@ _SQRT_HALF = np.float32(0.7071067811865476)
 _INV_SQRT_2PI = np.float32(0.3989422804014327)
 
 
+# GELU runs in chunks of GELU_CHUNK elements, so that its passes (erf, exp and the products
+# around them) read and write the cache rather than memory: for 2100 x 512 inputs the passes
+# over whole arrays moved ~50 MB. Each element's arithmetic is what it was.
+GELU_CHUNK = 2048
+
+
 @njit(cache=True)
-def _gelu(u, cdf, pdf, s):
-    """u = GELU(u) = u Phi(u) in place; cdf = Phi(u), pdf = phi(u) for the backward."""
+def _gelu(u, du, s):
+    """u = GELU(u) = u Phi(u) in place, and du = GELU'(u) = Phi(u) + u phi(u) for the
+    backward (du of size 0: not wanted, as in inference)."""
     n = u.size
-    for i in range(n):
-        pdf[i] = u[i] * _SQRT_HALF
-    erf_(pdf, cdf, s)
+    grads = du.size > 0
     half = np.float32(0.5)
-    for i in range(n):
-        cdf[i] = half + half * cdf[i]
-        pdf[i] = max(-half * u[i] * u[i], EXP_FLOOR)
-    vexp_(pdf, s)
-    for i in range(n):
-        pdf[i] *= _INV_SQRT_2PI
-        u[i] *= cdf[i]
+    cdf = np.empty(min(n, GELU_CHUNK), np.float32)
+    pdf = np.empty(min(n, GELU_CHUNK), np.float32)
+    for i0 in range(0, n, GELU_CHUNK):
+        m = min(GELU_CHUNK, n - i0)
+        ui, ci, pd = u[i0:i0 + m], cdf[:m], pdf[:m]
+        for i in range(m):
+            pd[i] = ui[i] * _SQRT_HALF
+        erf_(pd, ci, s)
+        for i in range(m):
+            ci[i] = half + half * ci[i]
+        if grads:
+            for i in range(m):
+                pd[i] = max(-half * ui[i] * ui[i], EXP_FLOOR)
+            vexp_(pd, s)
+            di = du[i0:i0 + m]
+            for i in range(m):
+                di[i] = ci[i] + ui[i] * (pd[i] * _INV_SQRT_2PI)
+        for i in range(m):
+            ui[i] *= ci[i]
 
 
 @njit(cache=True)
-def _gelu_backward(d, pre, cdf, pdf):
-    """d *= GELU'(u) = Phi(u) + u phi(u), u = pre (the GELU's input)."""
+def _gelu_backward(d, du):
+    """d *= GELU'(u), du from _gelu."""
     for i in range(d.size):
-        d[i] *= cdf[i] + pre[i] * pdf[i]
+        d[i] *= du[i]
 
 
 # Attention reads q, k, v as the 16-float slices of each head in the (tokens, 3C) qkv buffer,
@@ -299,10 +390,10 @@ def _block_qkv(P, lin, norms, blk, x, rows, low, uniform, s):
 
 @njit(cache=True)
 def _block_after_qkv(P, lin, norms, blk, x, qkv, seqs, length, drop, seeds, sample0,
-                     per_sample_seqs, threshold, scale, low, uniform, s):
+                     per_sample_seqs, threshold, scale, low, uniform, grads, s):
     """The rest of a block over `seqs` sequences of `length` tokens x, given their [q k v]
     (_block_qkv): attention, output projection, residual, MLP, residual, LN3; returns the
-    output and what the backward needs."""
+    output and what the backward needs (GELU's derivative only if grads)."""
     c = lin[EMB, OUT]
     rows = seqs * length
     out_l, fc1_l, fc2_l = lin[S_OUT + 4 * blk], lin[S_FC1 + 4 * blk], lin[S_FC2 + 4 * blk]
@@ -335,10 +426,8 @@ def _block_after_qkv(P, lin, norms, blk, x, qkv, seqs, length, drop, seeds, samp
     m_rs = np.empty(rows, np.float32)
     _layer_norm(P, norms[3 * blk + 1], h, rows, c, m, m_xh, m_rs)
     u = linear(P, fc1_l, m, rows, low, s)
-    pre = u.copy()
-    cdf = np.empty(u.size, np.float32)
-    pdf = np.empty(u.size, np.float32)
-    _gelu(u, cdf, pdf, s)
+    du = np.empty(u.size if grads else 0, np.float32)
+    _gelu(u, du, s)
     gmask = none
     if drop:
         gmask = np.empty(u.size, np.float32)
@@ -353,30 +442,29 @@ def _block_after_qkv(P, lin, norms, blk, x, qkv, seqs, length, drop, seeds, samp
     y_xh = np.empty(rows * c, np.float32)
     y_rs = np.empty(rows, np.float32)
     _layer_norm(P, norms[3 * blk + 2], w, rows, c, out, y_xh, y_rs)
-    return (out, pw, amask, z, omask, m, m_xh, m_rs, pre, u, cdf, pdf, gmask, wmask, y_xh,
-            y_rs)
+    return out, pw, amask, z, omask, m, m_xh, m_rs, u, du, gmask, wmask, y_xh, y_rs
 
 
 @njit(cache=True)
 def _block(P, lin, norms, blk, x, seqs, length, drop, seeds, sample0, per_sample_seqs,
-           threshold, scale, low, uniform, s):
+           threshold, scale, low, uniform, grads, s):
     """One transformer block over `seqs` sequences of `length` tokens; returns its output and
     what the backward needs. sample0: the first sample's index in the whole batch (dropout
     masks are indexed from there, so that chunks draw what one call would)."""
     a, a_xh, a_rs, qkv = _block_qkv(P, lin, norms, blk, x, seqs * length, low, uniform, s)
-    (out, pw, amask, z, omask, m, m_xh, m_rs, pre, u, cdf, pdf, gmask, wmask, y_xh,
+    (out, pw, amask, z, omask, m, m_xh, m_rs, u, du, gmask, wmask, y_xh,
      y_rs) = _block_after_qkv(P, lin, norms, blk, x, qkv, seqs, length, drop, seeds, sample0,
-                              per_sample_seqs, threshold, scale, low, uniform, s)
-    return (out, a, a_xh, a_rs, qkv, pw, amask, z, omask, m, m_xh, m_rs, pre, u, cdf, pdf,
-            gmask, wmask, y_xh, y_rs)
+                              per_sample_seqs, threshold, scale, low, uniform, grads, s)
+    return (out, a, a_xh, a_rs, qkv, pw, amask, z, omask, m, m_xh, m_rs, u, du, gmask, wmask,
+            y_xh, y_rs)
 
 
 @njit(cache=True)
 def _block_backward(P, G, lin, norms, blk, cache, dout, seqs, length, low, uniform, s):
     """d loss / d (the block's input) for d loss / d out = dout; adds the block's gradients
     into G."""
-    (_out, a, a_xh, a_rs, qkv, pw, amask, z, omask, m, m_xh, m_rs, pre, g, cdf, pdf, gmask,
-     wmask, y_xh, y_rs) = cache
+    (_out, a, a_xh, a_rs, qkv, pw, amask, z, omask, m, m_xh, m_rs, g, du, gmask, wmask, y_xh,
+     y_rs) = cache
     c = lin[EMB, OUT]
     rows = seqs * length
     qkv_l, out_l, fc1_l, fc2_l = lin[S_QKV + 4 * blk], lin[S_OUT + 4 * blk], \
@@ -390,7 +478,7 @@ def _block_backward(P, G, lin, norms, blk, cache, dout, seqs, length, low, unifo
     dg = linear_input_grad(P, fc2_l, dy, rows, low, s)
     if gmask.size:
         mul_into(dg, gmask)
-    _gelu_backward(dg, pre, cdf, pdf)
+    _gelu_backward(dg, du)
     linear_grads(G, fc1_l, m, dg, rows, 1.0, low, s)
     dm = linear_input_grad(P, fc1_l, dg, rows, low, s)
     _layer_norm_backward(P, G, norms[3 * blk + 1], dm, m_xh, m_rs, rows, c, dh, True)
@@ -433,7 +521,7 @@ def _temporal_to_spatial(x, b, n, c):
 
 
 @njit(cache=True)
-def _pool_head(P, lin, out_t, robot, n, low, s):
+def _pool_head(P, lin, out_t, robot, n, low, grads, s):
     """V of b samples from the temporal block's output (b, n, 3) tokens and the newest frame's
     self parts robot (b, SELF_DIM); returns what the backward needs, V last."""
     b = robot.shape[0]
@@ -450,21 +538,17 @@ def _pool_head(P, lin, out_t, robot, n, low, s):
         for j in range(SELF_DIM):
             zin[i * width + c + j] = robot[i, j]
     h0 = linear(P, lin[H0], zin, b, low, s)
-    pre0 = h0.copy()
-    cdf0 = np.empty(h0.size, np.float32)
-    pdf0 = np.empty(h0.size, np.float32)
-    _gelu(h0, cdf0, pdf0, s)
+    dh0 = np.empty(h0.size if grads else 0, np.float32)
+    _gelu(h0, dh0, s)
     h1 = linear(P, lin[H1], h0, b, low, s)
-    pre1 = h1.copy()
-    cdf1 = np.empty(h1.size, np.float32)
-    pdf1 = np.empty(h1.size, np.float32)
-    _gelu(h1, cdf1, pdf1, s)
+    dh1 = np.empty(h1.size if grads else 0, np.float32)
+    _gelu(h1, dh1, s)
     v = linear(P, lin[H2], h1, b, low, s)
-    return zin, h0, pre0, cdf0, pdf0, h1, pre1, cdf1, pdf1, v
+    return zin, h0, dh0, h1, dh1, v
 
 
 @njit(cache=True)
-def _forward(X, P, lin, norms, threshold, scale, low, uniform, drop, seeds, sample0, s):
+def _forward(X, P, lin, norms, threshold, scale, low, uniform, drop, seeds, sample0, grads, s):
     b, n = X.shape[0], X.shape[2]
     c = lin[EMB, OUT]
     rows = b * FRAMES * n
@@ -475,14 +559,13 @@ def _forward(X, P, lin, norms, threshold, scale, low, uniform, drop, seeds, samp
         emask = np.empty(e.size, np.float32)
         hashed_mask_(e, emask, seeds[0], sample0 * FRAMES * n * c, threshold, scale)
     sp = _block(P, lin, norms, 0, e, b * FRAMES, n, drop, seeds, sample0, FRAMES, threshold,
-                scale, low, uniform, s)
+                scale, low, uniform, grads, s)
     xt = _spatial_to_temporal(sp[0], b, n, c)
     tp = _block(P, lin, norms, 1, xt, b * n, FRAMES, drop, seeds, sample0, n, threshold,
-                scale, low, uniform, s)
+                scale, low, uniform, grads, s)
     robot = np.ascontiguousarray(X[:, FRAMES - 1, 0, :SELF_DIM])
-    zin, h0, pre0, cdf0, pdf0, h1, pre1, cdf1, pdf1, v = _pool_head(P, lin, tp[0], robot, n,
-                                                                   low, s)
-    return x0, emask, sp, tp, zin, h0, pre0, cdf0, pdf0, h1, pre1, cdf1, pdf1, v
+    zin, h0, dh0, h1, dh1, v = _pool_head(P, lin, tp[0], robot, n, low, grads, s)
+    return x0, emask, sp, tp, zin, h0, dh0, h1, dh1, v
 
 
 @njit(cache=True, nogil=True)
@@ -493,7 +576,7 @@ def _value(X, P, lin, norms, threshold, scale, low, uniform, drop, seeds, chunk,
     for i in range(0, b, chunk):
         j = min(b, i + chunk)
         v = _forward(np.ascontiguousarray(X[i:j]), P, lin, norms, threshold, scale, low,
-                     uniform, drop, seeds, sample0 + i, s)[-1]
+                     uniform, drop, seeds, sample0 + i, False, s)[-1]
         out[i:j] = v
     return out
 
@@ -516,7 +599,7 @@ def _spatial(F, P, lin, norms, threshold, scale, low, uniform, s):
     f, n = F.shape[0], F.shape[1]
     e = linear(P, lin[EMB], F.ravel(), f * n, low, s)
     return _block(P, lin, norms, 0, e, f, n, False, np.zeros(SEEDS, np.uint64), 0, 1,
-                  threshold, scale, low, uniform, s)[0]
+                  threshold, scale, low, uniform, False, s)[0]
 
 
 @njit(cache=True, nogil=True)
@@ -545,7 +628,7 @@ def _value_shared(Hs, Hqkv, L, env_of, P, lin, norms, threshold, scale, low, uni
         no_drop = np.zeros(SEEDS, np.uint64)
         if uniform:  # only v, a third of qkv: copying the history's costs what it saves
             out_t = _block(P, lin, norms, 1, xt, b * n, FRAMES, False, no_drop, 0, n,
-                           threshold, scale, low, uniform, s)[0]
+                           threshold, scale, low, uniform, False, s)[0]
         else:
             lqkv = _block_qkv(P, lin, norms, 1, spl, b * n, low, uniform, s)[3]
             qkv = np.empty(b * n * FRAMES * 3 * c, np.float32)  # xt's [q k v]
@@ -559,9 +642,9 @@ def _value_shared(Hs, Hqkv, L, env_of, P, lin, norms, threshold, scale, low, uni
                     qkv[dst + w:dst + 2 * w] = Hqkv[e, 1, k]
                     qkv[dst + 2 * w:dst + 3 * w] = lqkv[r * w:(r + 1) * w]
             out_t = _block_after_qkv(P, lin, norms, 1, xt, qkv, b * n, FRAMES, False, no_drop,
-                                     0, n, threshold, scale, low, uniform, s)[0]
+                                     0, n, threshold, scale, low, uniform, False, s)[0]
         robot = np.ascontiguousarray(L[i:j, 0, :SELF_DIM])
-        out[i - start:j - start] = _pool_head(P, lin, out_t, robot, n, low, s)[-1]
+        out[i - start:j - start] = _pool_head(P, lin, out_t, robot, n, low, False, s)[-1]
     return out
 
 
@@ -601,16 +684,16 @@ def _step(X, y, P, G, lin, norms, threshold, scale, low, uniform, drop, seeds):
     s = _scratch()
     b, n = X.shape[0], X.shape[2]
     c = lin[EMB, OUT]
-    (x0, emask, sp, tp, zin, h0, pre0, cdf0, pdf0, h1, pre1, cdf1, pdf1,
-     v) = _forward(X, P, lin, norms, threshold, scale, low, uniform, drop, seeds, 0, s)
+    x0, emask, sp, tp, zin, h0, dh0, h1, dh1, v = _forward(
+        X, P, lin, norms, threshold, scale, low, uniform, drop, seeds, 0, True, s)
     G[:] = 0.0
     loss, dv = mse_grad(v, y)
     linear_grads(G, lin[H2], h1, dv, b, 0.0, low, s)
     d1 = linear_input_grad(P, lin[H2], dv, b, low, s)
-    _gelu_backward(d1, pre1, cdf1, pdf1)
+    _gelu_backward(d1, dh1)
     linear_grads(G, lin[H1], h0, d1, b, 0.0, low, s)
     d0 = linear_input_grad(P, lin[H1], d1, b, low, s)
-    _gelu_backward(d0, pre0, cdf0, pdf0)
+    _gelu_backward(d0, dh0)
     linear_grads(G, lin[H0], zin, d0, b, 0.0, low, s)
     dz = linear_input_grad(P, lin[H0], d0, b, low, s)
     width = c + SELF_DIM
