@@ -125,7 +125,7 @@ def _sums8(x, r0, c, mu, out):
 
 @njit(cache=True)
 def _row_sums(x, r0, n, c, mu, out):
-    """_sums8 for n rows from r0: eight at a time, a last group of n < 8 one row at a time."""
+    """_sums8 for the n <= 8 rows from r0: side by side if n is 8, else one row at a time."""
     if n == GROUP:
         _sums8(x, r0, c, mu, out)
         return
