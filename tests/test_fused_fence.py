@@ -57,6 +57,16 @@ def test_the_fence_leaves_the_random_stream_alone():
     assert torch.equal(torch.get_rng_state(), before)
 
 
+@needs_sgemm
+def test_the_chunk_probe_leaves_the_random_stream_alone():
+    # it runs at a process's first HeR/HoR-DRL forward, perhaps mid-training: a fresh process
+    # (a resumed run) must draw what the uninterrupted one draws
+    torch.manual_seed(123)
+    before = torch.get_rng_state()
+    relational_fused.chunks_exact.__wrapped__()  # the probe itself, not the cached verdict
+    assert torch.equal(torch.get_rng_state(), before)
+
+
 def _perturbing(monkeypatch, what: str, only_hor: bool) -> None:
     """Make the compiled step wrong by one bit: of one gradient, or of one weight (what the
     next step reads), only for HoR-DRL's one edge type when only_hor."""

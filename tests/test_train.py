@@ -323,10 +323,20 @@ def _processes_mentioning(text: str) -> list[int]:
     return pids
 
 
-def test_sigkill_then_resume_gives_the_uninterrupted_log(tmp_path):
+def test_sigkill_then_resume_gives_the_uninterrupted_log(tmp_path, monkeypatch):
     cfg = tiny(episodes=20)
     reference = tmp_path / "reference"
+    saved = {}  # the uninterrupted run's weights and pending validations at each checkpoint
+    save = Trainer.save
+
+    def recording_save(self):
+        saved[self.finished] = ({k: v.clone() for k, v in self.model.state_dict().items()},
+                                self.validations.snapshots())
+        save(self)
+
+    monkeypatch.setattr(Trainer, "save", recording_save)
     Trainer(cfg, reference, progress=False).run()
+    monkeypatch.setattr(Trainer, "save", save)
 
     killed = tmp_path / "killed"
     kw = {k: v for k, v in asdict(cfg).items() if k != "env"}
@@ -355,11 +365,24 @@ def test_sigkill_then_resume_gives_the_uninterrupted_log(tmp_path):
     if (killed / "best.pt").exists():  # under load the first validation may still be running
         torch.load(killed / "best.pt", map_location="cpu", weights_only=True)
 
+    # the killed process trained exactly as the uninterrupted one: the same weights, and the
+    # same snapshots waiting for validation, at its last checkpoint
+    state = load_training_state(killed / "last.pt")
+    assert done in saved, f"the uninterrupted run saved no checkpoint at episode {done}"
+    weights, pending = saved[done]
+    assert all(torch.equal(state.model[k], weights[k]) for k in weights), \
+        f"the killed run's weights at episode {done} differ from the uninterrupted run's"
+    assert [ep for ep, _ in state.pending_validations] == [ep for ep, _ in pending]
+    for (episode, theirs), (_, ours) in zip(state.pending_validations, pending):
+        assert all(torch.equal(theirs[k], ours[k]) for k in ours), episode
+
     resumed = Trainer.resume(killed, progress=False)
     assert resumed.finished == done
     resumed.run()
     assert log_rows(killed) == log_rows(reference)
-    assert log_rows(killed, "val_log.csv") == log_rows(reference, "val_log.csv")
+    assert log_rows(killed, "val_log.csv") == log_rows(reference, "val_log.csv"), (
+        f"killed at episode {done} with validations {[ep for ep, _ in pending]} pending; "
+        f"machine {machine()}")
     resumes = json.loads((killed / "config.json").read_text())["resumed"]
     assert [(r["episode"], r["machine"]) for r in resumes] == [(done, machine())]
     assert not list(killed.glob(".*.tmp"))

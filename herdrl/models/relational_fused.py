@@ -124,15 +124,17 @@ def chunks_exact() -> bool:
     """Once per process: do chunks of EVAL_CHUNK samples give the bits of one call? They do
     where BLAS computes a row of a product the same way whatever the number of rows (MKL
     here); a probe on random HeR-DRL models and batches of several sizes decides, and where
-    any bit differs every forward makes one call."""
+    any bit differs every forward makes one call. It leaves torch's global random state as it
+    found it (it runs at the first forward of a process, perhaps mid-training)."""
     if not fused_available():
         return False
     from herdrl.models import build_model
 
     g = torch.Generator().manual_seed(0)
     for variant, humans, others in (("multi", 5, 2), ("single", 5, 0), ("multi", 20, 1)):
-        torch.manual_seed(0)
-        model = build_model("her-drl", variant, humans, others)
+        with torch.random.fork_rng(devices=[]):  # the caller's random stream stays untouched
+            torch.manual_seed(0)
+            model = build_model("her-drl", variant, humans, others)
         net = FusedRelational(model, parameter_spans(model))
         P = packed_weights(model)
         for b in (3 * EVAL_CHUNK + 37, 2 * EVAL_CHUNK + 3, 2 * EVAL_CHUNK + MIN_LAST_CHUNK,

@@ -68,15 +68,16 @@ def machine_from_cpuinfo(text: str, cores: int | None) -> dict:
 def machine() -> dict:
     """This machine's record (see machine_from_cpuinfo; the CPU is "unknown" off Linux) and
     what herdrl.util.mkl_on_amd did ("mkl") and the kernels MKL picked ("mkl_branch"): they set
-    how fast the matrix products ran."""
-    from herdrl.util import mkl_on_amd
+    how fast the matrix products ran; and MKL's reproducibility mode ("mkl_cnr",
+    herdrl.util.mkl_cnr)."""
+    from herdrl.util import mkl_cnr, mkl_on_amd
 
     try:
         text = Path("/proc/cpuinfo").read_text()
     except OSError:
         text = ""
     return {**machine_from_cpuinfo(text, os.cpu_count()), "mkl": mkl_on_amd.STATUS,
-            "mkl_branch": mkl_on_amd.mkl_branch()}
+            "mkl_branch": mkl_on_amd.mkl_branch(), "mkl_cnr": mkl_cnr.mode()}
 
 
 def machine_label(record: dict | None) -> str:
