@@ -66,13 +66,7 @@ def mode() -> str | None:
     """The CNR setting MKL runs with in this process (imports torch), or None where torch's
     library has no MKL. It asks `mkl_serv_cbwr_get`, the function behind MKL's public
     mkl_cbwr_get, which libtorch_cpu.so exports (the public name it does not)."""
-    import torch
+    from herdrl.util.mkl_on_amd import mkl_function
 
-    path = os.path.join(os.path.dirname(torch.__file__), "lib", "libtorch_cpu.so")
-    try:
-        get = ctypes.CDLL(path).mkl_serv_cbwr_get
-    except (OSError, AttributeError):
-        return None
-    get.restype = ctypes.c_int
-    get.argtypes = [ctypes.c_int]
-    return describe(get(-1))  # MKL_CBWR_ALL: the branch and the STRICT flag
+    get = mkl_function("mkl_serv_cbwr_get", ctypes.c_int)
+    return None if get is None else describe(get(-1))  # MKL_CBWR_ALL: branch and STRICT

@@ -133,16 +133,26 @@ def apply() -> str:
     return STATUS
 
 
-def mkl_branch() -> str | None:
-    """The code branch MKL picked in this process (see BRANCHES; imports torch), or None where
-    torch's library has no MKL."""
+def mkl_function(name: str, *argtypes):
+    """The int-returning function `name` of the MKL inside torch's libtorch_cpu.so (imports
+    torch), or None where that library does not export it (a torch without MKL)."""
     import torch
 
     path = os.path.join(os.path.dirname(torch.__file__), "lib", "libtorch_cpu.so")
     try:
-        get = ctypes.CDLL(path).mkl_serv_cbwr_get_auto_branch
+        function = getattr(ctypes.CDLL(path), name)
     except (OSError, AttributeError):
         return None
-    get.restype = ctypes.c_int
+    function.restype = ctypes.c_int
+    function.argtypes = list(argtypes)
+    return function
+
+
+def mkl_branch() -> str | None:
+    """The code branch MKL picked in this process (see BRANCHES; imports torch), or None where
+    torch's library has no MKL."""
+    get = mkl_function("mkl_serv_cbwr_get_auto_branch")
+    if get is None:
+        return None
     number = get()
     return BRANCHES.get(number, f"unknown ({number})")
