@@ -6,9 +6,17 @@ thread, denormals flushed, the same episodes); with none it runs in the trainer'
 when its results are asked for. Results are handed back oldest first, each once, so the
 validation log and best.pt follow the episode order whatever finishes when. Snapshots not yet
 handed back are what last.pt keeps of the validations (`snapshots()` / `restore()`).
+
+The worker gets a snapshot as torch.save bytes made at submit time (`frozen`), never as torch
+tensors: the pool's feeder thread pickles its tasks later, and pickling a tensor for another
+process moves its storage into shared memory there and then, freeing the old memory. A
+last.pt written meanwhile (the checkpoint right after a validation is asked for) could save
+the pending snapshot from freed memory: wrong weights, validated again on resume (CI saw a
+resumed run's validation differ once; tests/test_validation.py shows the race).
 """
 from __future__ import annotations
 
+import io
 import multiprocessing
 import os
 import signal
@@ -68,6 +76,18 @@ def validation_summary(cfg: TrainConfig, state_dict: dict) -> dict:
     return summarize(records, cfg.env)
 
 
+def frozen(weights: dict) -> bytes:
+    """`weights` as torch.save bytes, made now (see the module docstring)."""
+    buffer = io.BytesIO()
+    torch.save(weights, buffer)
+    return buffer.getvalue()
+
+
+def validate_frozen(cfg: TrainConfig, blob: bytes) -> dict:
+    """validation_summary of the weights `frozen` made: what the validation process runs."""
+    return validation_summary(cfg, torch.load(io.BytesIO(blob), weights_only=True))
+
+
 @dataclass
 class PendingValidation:
     """A validation whose result has not been handed back yet."""
@@ -98,7 +118,7 @@ class Validations:
         self.pool = ProcessPoolExecutor(1, mp_context=context, initializer=_worker_init,
                                         initargs=(os.getpid(),))
         for entry in self.pending:  # restored from last.pt: validate them again
-            entry.future = self.pool.submit(validation_summary, self.cfg, entry.weights)
+            entry.future = self.pool.submit(validate_frozen, self.cfg, frozen(entry.weights))
 
     def close(self) -> None:
         if self.pool is not None:
@@ -108,7 +128,8 @@ class Validations:
     def submit(self, episode: int, model: nn.Module) -> None:
         """Queue a validation of `model`'s current weights (copied now)."""
         weights = {k: v.detach().clone() for k, v in model.state_dict().items()}
-        future = self.pool.submit(validation_summary, self.cfg, weights) if self.pool else None
+        future = (self.pool.submit(validate_frozen, self.cfg, frozen(weights)) if self.pool
+                  else None)
         self.pending.append(PendingValidation(episode, weights, future))
 
     def results(self, wait: bool = False) -> Iterator[tuple[int, dict, dict]]:

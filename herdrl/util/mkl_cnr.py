@@ -14,11 +14,12 @@ MKL_CBWR is set already (the user's choice wins). MKL reads it at its first call
 come before any torch computation: herdrl/__init__.py runs it. `mode()` says what MKL runs with
 ("off" where something called MKL before herdrl was imported); every machine record names it.
 
-Why: in CI (another CPU than ours), a resumed run's validation once gave another return than
-the uninterrupted run's on the same weights' episode (tests/test_train.py,
-test_sigkill_then_resume_gives_the_uninterrupted_log), while every run here agreed. The
-alignment-dependent code path is the suspected cause, not a proven one: on our AMD EPYC no
-product's bits depended on its operands' alignment, with or without CNR.
+Why: herdrl promises the same run from the same seed, and a resumed run equal to the
+uninterrupted one; MKL promises bitwise equality only in this mode. It was turned on while
+looking for why a resumed run's validation once differed in CI. The likelier cause was found
+elsewhere (a race in herdrl.learn.validation's snapshots, reproduced here), and on our AMD EPYC
+no product's bits depended on its operands' alignment with CNR off either (300 random shapes
+and transposes, 8 alignments each; tests/test_mkl_cnr.py checks it with CNR on).
 
 What it changes, measured on that AMD EPYC (MKL's AVX-512 kernels, herdrl.util.mkl_on_amd): no
 bit of float32 products (sgemm_ from numba and torch.mm, every transpose, eleven shapes), of
