@@ -43,18 +43,22 @@ def _mode_in_a_fresh_process(code: str, **env) -> dict:
     return json.loads(out.splitlines()[-1])
 
 
-_REPORT = ("import json, herdrl, torch\nfrom herdrl.util import mkl_cnr\n"
+_REPORT = ("import json, os, herdrl, torch\nfrom herdrl.util import mkl_cnr\n"
            "from herdrl.util.provenance import machine\n"
-           "print(json.dumps([mkl_cnr.mode(), machine()['mkl_cnr']]))")
+           "print(json.dumps([mkl_cnr.mode(), machine()['mkl_cnr'], mkl_cnr.STATUS, "
+           "os.environ['MKL_CBWR']]))")
 
 
 @needs_mkl
 def test_a_process_that_imports_herdrl_runs_mkl_in_cnr_mode():
-    assert _mode_in_a_fresh_process(_REPORT) == ["AUTO", "AUTO"]
-    assert _mode_in_a_fresh_process(_REPORT, MKL_CBWR="AVX2") != ["AUTO", "AUTO"]
+    assert _mode_in_a_fresh_process(_REPORT) == [
+        "AUTO", "AUTO", "asked for (MKL_CBWR=AUTO)", "AUTO"]
+    # a user's own setting stays (which branches MKL accepts depends on the CPU)
+    assert _mode_in_a_fresh_process(_REPORT, MKL_CBWR="AVX2")[2:] == [
+        "left as set (MKL_CBWR=AVX2)", "AVX2"]
     # MKL already called before herdrl came: too late, and the machine record says so
     late = "import torch\ntorch.ones(4, 4) @ torch.ones(4, 4)\n" + _REPORT
-    assert _mode_in_a_fresh_process(late) == ["off", "off"]
+    assert _mode_in_a_fresh_process(late)[:2] == ["off", "off"]
     assert machine()["mkl_cnr"] == mkl_cnr.mode()
 
 
