@@ -13,9 +13,3 @@ __version__ = "0.1.0"
 from herdrl.util import mkl_on_amd as _mkl_on_amd  # noqa: E402
 
 _mkl_on_amd.apply()
-
-# Before MKL's first call: its conditional numerical reproducibility mode, so that a product's
-# bits do not depend on where its arrays sit in memory (herdrl/util/mkl_cnr.py).
-from herdrl.util import mkl_cnr as _mkl_cnr  # noqa: E402
-
-_mkl_cnr.apply()

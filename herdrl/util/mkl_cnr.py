@@ -1,60 +1,38 @@
-"""MKL's conditional numerical reproducibility (CNR) mode, turned on when herdrl is imported.
+"""MKL's conditional numerical reproducibility (CNR) mode: which one a process runs with.
 
 Every float32 matrix product here is MKL's: torch's, and those of the compiled steps, which call
-the same `sgemm_` (herdrl.models.blas), as are the erf and exp of ST2's GELU. Outside CNR mode
-MKL promises no bitwise equality from one call to the next: it may choose its code path by
-where the arrays sit in memory. numpy's and numba's arrays are only 16- or 32-byte aligned, and
-where they land depends on what the process allocated before, so the same product of the same
-numbers could round differently in a fresh process than in one that has run for a while. In
-CNR mode (any branch but OFF) Intel documents bitwise-reproducible results for a fixed number
-of threads, with aligned or unaligned data alike.
+the same `sgemm_` (herdrl.models.blas), as are the erf and exp of ST2's GELU. In CNR mode
+(MKL_CBWR set to a branch, e.g. AUTO, before MKL's first call) Intel documents bitwise
+reproducible results for a fixed number of threads, with aligned or unaligned data alike, at
+the price of fixed cache sizes and static scheduling; outside it MKL promises no bitwise
+equality from one call to the next. `mode()` says which mode this process runs with, and
+every machine record (herdrl.util.provenance) names it, so a result file shows it.
 
-`apply()` sets MKL_CBWR=AUTO (CNR on, on the code branch MKL picks for this CPU anyway) unless
-MKL_CBWR is set already (the user's choice wins). MKL reads it at its first call, so it must
-come before any torch computation: herdrl/__init__.py runs it. `mode()` says what MKL runs with
-("off" where something called MKL before herdrl was imported); every machine record names it.
+herdrl does not set MKL_CBWR itself. On our AMD EPYC (MKL's AVX-512 kernels,
+herdrl.util.mkl_on_amd) AUTO changed no bit of float32 products (sgemm_ from numba and torch.mm,
+every transpose, eleven shapes), of MKL's bfloat16 GEMM called by the compiled steps, or of
+ST2's compiled step, values and history forward (42 arrays), and no time within noise (one
+5H2O learning step of batch 100, on against off: HeR-DRL 0.41-0.46 against 0.44 ms, ST2 38-41
+against 41-42 ms, LM-SARL 1.88-1.90 against 1.93-1.98 ms). torch's own bfloat16 matmul under
+autocast did change (herdrl does not use it). Nor did any product's bits depend on its
+operands' alignment without CNR (300 random shapes and transposes, 8 alignments each:
+benchmarks/mkl_alignment.py). On another CPU its fixed cache sizes may pick other blockings
+than MKL's default and so other last bits, which would break bitwise comparisons with results
+made without it (the Intel-made weight digests of tests/data/legacy_resume). Set
+MKL_CBWR=AUTO yourself for MKL's guarantee; the machine record then says "AUTO".
 
-Why: herdrl promises the same run from the same seed, and a resumed run equal to the
-uninterrupted one; MKL promises bitwise equality only in this mode. It was turned on while
-looking for why a resumed run's validation once differed in CI. The likelier cause was found
-elsewhere (a race in herdrl.learn.validation's snapshots, reproduced here), and on our AMD EPYC
-no product's bits depended on its operands' alignment with CNR off either (300 random shapes
-and transposes, 8 alignments each; tests/test_mkl_cnr.py checks it with CNR on).
-
-What it changes, measured on that AMD EPYC (MKL's AVX-512 kernels, herdrl.util.mkl_on_amd): no
-bit of float32 products (sgemm_ from numba and torch.mm, every transpose, eleven shapes), of
-MKL's bfloat16 GEMM called by the compiled steps, or of ST2's compiled learning step, values
-and history forward (42 arrays). Nor the time, within noise: one learning step of batch 100 on
-5H2O, CNR on against off, HeR-DRL 0.41-0.46 against 0.44 ms, ST2 38-41 against 41-42 ms,
-LM-SARL 1.88-1.90 against 1.93-1.98 ms (one thread, nothing else running). torch's own
-bfloat16 matmul under autocast does give other bits in CNR mode; herdrl does not use it.
+It was looked at when a resumed run's validation once differed in CI; the cause found was a
+race in herdrl.learn.validation's snapshots, not MKL.
 """
 from __future__ import annotations
 
 import ctypes
-import os
 
-ENV = "MKL_CBWR"
-DEFAULT = "AUTO"
 STRICT_BIT = 0x10000  # mkl_cbwr.h: MKL_CBWR_STRICT, or-ed into a branch
 # mkl_cbwr.h's numbers for the settings mkl_cbwr_get(MKL_CBWR_ALL) answers
 SETTINGS = {1: "off", 2: "AUTO", 3: "COMPATIBLE", 4: "SSE2", 6: "SSSE3", 7: "SSE4_1",
             8: "SSE4_2", 9: "AVX", 10: "AVX2", 11: "AVX512_MIC", 12: "AVX512",
             13: "AVX512_MIC_E1", 14: "AVX512_E1"}
-
-STATUS = "not tried"  # what apply() did, one line
-
-
-def apply(environ: dict | None = None) -> str:
-    """Ask for CNR mode (see the module docstring) in `environ` (default os.environ)."""
-    global STATUS
-    env = os.environ if environ is None else environ
-    if env.get(ENV, "").strip():
-        STATUS = f"left as set ({ENV}={env[ENV]})"
-    else:
-        env[ENV] = DEFAULT
-        STATUS = f"asked for ({ENV}={DEFAULT})"
-    return STATUS
 
 
 def describe(setting: int) -> str:
