@@ -25,6 +25,7 @@ from herdrl.learn.config import saved_config
 from herdrl.learn.replay import ReplayBuffer
 from herdrl.learn.run_folder import STATE_FORMAT, load_training_state
 from herdrl.learn.train import TrainConfig, Trainer
+from herdrl.learn.validation import Validations
 from herdrl.models import relational_fused
 from herdrl.policies.value_policy import epsilon_greedy
 from herdrl.sim.config import EnvConfig
@@ -326,17 +327,23 @@ def _processes_mentioning(text: str) -> list[int]:
 def test_sigkill_then_resume_gives_the_uninterrupted_log(tmp_path, monkeypatch):
     cfg = tiny(episodes=20)
     reference = tmp_path / "reference"
-    saved = {}  # the uninterrupted run's weights and pending validations at each checkpoint
-    save = Trainer.save
+    # the uninterrupted run's weights at each checkpoint, and those each validation was given
+    saved, submitted = {}, {}
+    save, submit = Trainer.save, Validations.submit
 
     def recording_save(self):
-        saved[self.finished] = ({k: v.clone() for k, v in self.model.state_dict().items()},
-                                self.validations.snapshots())
+        saved[self.finished] = {k: v.clone() for k, v in self.model.state_dict().items()}
         save(self)
 
+    def recording_submit(self, episode, model):
+        submitted[episode] = {k: v.clone() for k, v in model.state_dict().items()}
+        submit(self, episode, model)
+
     monkeypatch.setattr(Trainer, "save", recording_save)
+    monkeypatch.setattr(Validations, "submit", recording_submit)
     Trainer(cfg, reference, progress=False).run()
     monkeypatch.setattr(Trainer, "save", save)
+    monkeypatch.setattr(Validations, "submit", submit)
 
     killed = tmp_path / "killed"
     kw = {k: v for k, v in asdict(cfg).items() if k != "env"}
@@ -365,23 +372,26 @@ def test_sigkill_then_resume_gives_the_uninterrupted_log(tmp_path, monkeypatch):
     if (killed / "best.pt").exists():  # under load the first validation may still be running
         torch.load(killed / "best.pt", map_location="cpu", weights_only=True)
 
-    # the killed process trained exactly as the uninterrupted one: the same weights, and the
-    # same snapshots waiting for validation, at its last checkpoint
+    # the killed process trained exactly as the uninterrupted one: the same weights at its
+    # last checkpoint, and each snapshot still waiting for validation there (which ones are
+    # still waiting depends on timing) the weights the uninterrupted run validated
     state = load_training_state(killed / "last.pt")
     assert done in saved, f"the uninterrupted run saved no checkpoint at episode {done}"
-    weights, pending = saved[done]
-    assert all(torch.equal(state.model[k], weights[k]) for k in weights), \
+    assert all(torch.equal(state.model[k], saved[done][k]) for k in saved[done]), \
         f"the killed run's weights at episode {done} differ from the uninterrupted run's"
-    assert [ep for ep, _ in state.pending_validations] == [ep for ep, _ in pending]
-    for (episode, theirs), (_, ours) in zip(state.pending_validations, pending):
-        assert all(torch.equal(theirs[k], ours[k]) for k in ours), episode
+    pending = [episode for episode, _ in state.pending_validations]
+    for episode, theirs in state.pending_validations:
+        ours = submitted[episode]
+        assert all(torch.equal(theirs[k], ours[k]) for k in ours), (
+            f"the snapshot of episode {episode} in the killed run's last.pt is not the weights "
+            "the uninterrupted run validated there")
 
     resumed = Trainer.resume(killed, progress=False)
     assert resumed.finished == done
     resumed.run()
     assert log_rows(killed) == log_rows(reference)
     assert log_rows(killed, "val_log.csv") == log_rows(reference, "val_log.csv"), (
-        f"killed at episode {done} with validations {[ep for ep, _ in pending]} pending; "
+        f"killed at episode {done} with validations {pending} pending; "
         f"machine {machine()}")
     resumes = json.loads((killed / "config.json").read_text())["resumed"]
     assert [(r["episode"], r["machine"]) for r in resumes] == [(done, machine())]
