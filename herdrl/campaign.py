@@ -31,8 +31,10 @@ whose settings differ from the trainer's defaults must name a runs_dir of their 
 
 Each pending run is one submitit job (`RunJob`): it takes the run folder's lock, trains in the
 job's process through the command line `python -m herdrl train ... --out FOLDER --resume` (a
-killed run continues from its last.pt, a finished one is not trained again), then evaluates
-best.pt into the results cache
+killed run continues from its last.pt, a finished one is not trained again; a run not
+started here whose snapshot is in data/in_progress, from `python -m herdrl pack-run` on another
+machine, is first copied from there and continues from it: herdrl/learn/snapshot.py), then
+evaluates best.pt into the results cache
 (herdrl.evaluation.results_cache.lookup: the trained scenario, and Table II's for multi-robot runs, under
 each humans-after-goal setting). submitit's local executor runs at most --workers jobs at a
 time here; on SLURM the jobs form one array with `%workers` parallelism, and a job that hits
@@ -52,6 +54,7 @@ from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from herdrl.learn.snapshot import PORTABLE, in_progress_folder, unpack
 from herdrl.policies import registry
 from herdrl.policies.profiles import PROFILES
 from herdrl.sim.config import HUMANS_AFTER_GOAL_CHOICES, Scenario
@@ -372,12 +375,22 @@ def run_status(run: Run, check_lock: bool = True) -> Status:
     if (folder / "best.pt").is_file() and total and done >= total:
         return Status("finished", total, total, _wall(folder), locked=locked)
     row = _last_log_row(folder / "train_log.csv")
-    last = (folder / "last.pt").is_file()
+    last = (folder / "last.pt").is_file() or (folder / PORTABLE).is_file()
     if row is None and not last and not (folder / "config.json").is_file():
         return Status("not started", 0, total, locked=locked)
     episode = int(float(row["episode"])) if row else 0
     wall = float(row["wall_time_s"]) if row and row.get("wall_time_s") else None
     return Status("partial", episode, total, wall, resumable=last, locked=locked)
+
+
+def committed_snapshot(run: Run) -> Path | None:
+    """The folder of the run's snapshot in data/in_progress (python -m herdrl pack-run), if
+    one is there: a run started on another machine, to continue where this has none."""
+    try:
+        folder = in_progress_folder(run.folder)
+    except ValueError:  # a runs_dir of the plan's own
+        return None
+    return folder if (folder / PORTABLE).is_file() else None
 
 
 def _wall(folder: Path) -> float | None:
@@ -467,6 +480,11 @@ def execute(run: Run, evaluation: Evaluation, log=print, eval_threads: int = 1) 
     try:
         status = run_status(run, check_lock=False)
         outcome = "already trained"
+        snapshot = committed_snapshot(run)
+        if status.state == "not started" and snapshot is not None:
+            state = unpack(snapshot, run.folder)
+            log(f"{run.name}: continuing from the snapshot in {snapshot} (episode "
+                f"{state.finished}; its replay buffer refills first)")
         if status.state != "finished":
             args = run.train_args()
             log(f"{run.name}: python -m herdrl {' '.join(args)}")
@@ -623,6 +641,8 @@ def describe(plan: Plan, evaluation: Evaluation) -> tuple[list[str], list[Run]]:
             todo.append(run)
         if status.locked:
             text += " [running now]"
+        if status.state == "not started" and committed_snapshot(run) is not None:
+            text += " (continues a snapshot in data/in_progress)"
         rel = run.folder.resolve()
         try:
             rel = rel.relative_to(Path.cwd().resolve())

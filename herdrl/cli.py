@@ -188,8 +188,23 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--out", default=None,
                     help="run folder (default data/runs/<scenario>/<policy>/seed<k>)")
     tr.add_argument("--resume", action="store_true",
-                    help="continue the run in OUT from OUT/last.pt (see above)")
+                    help="continue the run in OUT from OUT/last.pt (see above), or from "
+                         "OUT/portable.pt where there is no last.pt (see pack-run)")
     tr.add_argument("--no-progress", action="store_true")
+
+    pk = sub.add_parser(
+        "pack-run", help="a committable snapshot of an unfinished run (last.pt without its "
+                         "replay buffer)",
+        description="Write RUN's last.pt without its replay buffer (portable.pt: ~7.5 MB for "
+                    "ST2 instead of ~165-240 MB) beside copies of its best.pt, config.json and "
+                    "logs, to data/in_progress/<the run's path under data/runs> or --to. "
+                    "`make campaign` copies it back into an empty run folder, and train "
+                    "--resume continues from it: the buffer refills before updates resume, so "
+                    "such a resume is not exact (herdrl/learn/snapshot.py).")
+    pk.add_argument("run", help="the run folder, e.g. data/runs/5H2O/st2/seed0")
+    pk.add_argument("--to", default=None, metavar="DIR",
+                    help="the snapshot's folder (default data/in_progress/<scenario>/<method>/"
+                         "seed<k> for a run in data/runs)")
 
     camp = sub.add_parser(
         "campaign", help="train and evaluate every run of a plan file (submitit jobs)",
@@ -445,6 +460,12 @@ def cmd_campaign(args) -> int:
     return campaign_cli(args)
 
 
+def cmd_pack_run(args) -> int:
+    from herdrl.learn.snapshot import pack_cli
+
+    return pack_cli(args)
+
+
 def cmd_record(args) -> int:
     from herdrl.repro.replays import record_cli
 
@@ -461,7 +482,8 @@ def main(argv=None) -> int:
         git_revision()  # snapshot the code version before any long run
         handler = {"cases": cmd_cases, "evaluate": cmd_evaluate,
                    "import-authors": cmd_import_authors, "train": cmd_train,
-                   "record": cmd_record, "campaign": cmd_campaign}[args.command]
+                   "record": cmd_record, "campaign": cmd_campaign,
+                   "pack-run": cmd_pack_run}[args.command]
         return handler(args)
     except (ValueError, FileNotFoundError) as exc:
         sys.stderr.write(f"herdrl: error: {_one_line(exc)}\n")

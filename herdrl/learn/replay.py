@@ -29,6 +29,9 @@ class ReplayBuffer:
         self.size = 0
         self.stale_from = 0  # slots written since the last target computation start here
         self.stale = 0
+        # no minibatch update while the buffer holds fewer transitions than this: 0, except
+        # after a resume from a snapshot without the buffer (herdrl/learn/snapshot.py)
+        self.refill_until = 0
 
     def push(self, states, rewards, terminal, next_states) -> None:
         n = states.shape[0]
@@ -62,7 +65,8 @@ class ReplayBuffer:
         return {"states": self.states[:n].clone(), "next_states": self.next_states[:n].clone(),
                 "rewards": self.rewards[:n].clone(), "terminal": self.terminal[:n].clone(),
                 "targets": self.targets[:n].clone(), "position": self.position, "size": n,
-                "stale_from": self.stale_from, "stale": self.stale}
+                "stale_from": self.stale_from, "stale": self.stale,
+                "refill_until": self.refill_until}
 
     def load_state_dict(self, state: dict) -> None:
         n = state["size"]
@@ -70,3 +74,9 @@ class ReplayBuffer:
             getattr(self, name)[:n] = state[name]
         self.position, self.size = state["position"], n
         self.stale_from, self.stale = state["stale_from"], state["stale"]
+        self.refill_until = int(state.get("refill_until", 0))
+
+    @property
+    def ready(self) -> bool:
+        """Whether minibatch updates may run (always, but while a resumed run refills)."""
+        return self.size >= self.refill_until

@@ -223,14 +223,16 @@ class RunFolder:
     def last(self) -> Path:
         return self.path / "last.pt"
 
-    def write_config(self, cfg: TrainConfig, action_set: ActionSet, finished: int) -> None:
+    def write_config(self, cfg: TrainConfig, action_set: ActionSet, finished: int,
+                     note: dict | None = None) -> None:
         """config.json: written when the run starts; a resume appends (episode, git hash,
-        machine). The machine is recorded because the run's wall times depend on it."""
+        machine, and `note`). The machine is recorded because the run's wall times depend on
+        it."""
         path = self.path / "config.json"
         if path.exists() and finished > 0:
             info = json.loads(path.read_text())
             info.setdefault("resumed", []).append({"episode": finished, "git": git_revision(),
-                                                   "machine": machine()})
+                                                   "machine": machine(), **(note or {})})
         else:
             info = {"train": asdict(cfg), "profile": cfg.profile,
                     "action_set": f"{len(action_set)} actions "

@@ -47,7 +47,8 @@ Inferred choices (the authors released no trainer; reference §10 lists what is 
 Outputs in the run folder: config.json, train_log.csv (every 100 episodes: the authors'
 data.txt columns plus SR/CR/TO, epsilon, loss, wall time), val_log.csv, best.pt, last.pt (the
 resume point: model, target, optimizer, replay buffer, RNG states, counters; written atomically
-every `checkpoint_every` episodes). Beside the loop: herdrl/learn/config.py (TrainConfig),
+every `checkpoint_every` episodes; snapshot.py packs it without the buffer into a committable
+portable.pt, which --resume also continues from, refilling the buffer first). Beside the loop: herdrl/learn/config.py (TrainConfig),
 replay.py (the buffer), validation.py (the validation process, results in episode order),
 run_folder.py (the files, and the declared state last.pt holds).
 """
@@ -80,6 +81,7 @@ from herdrl.learn.run_folder import (
     TrainingState,
     load_training_state,
 )
+from herdrl.learn.snapshot import PORTABLE, dropped_replay
 from herdrl.learn.updates import CompiledUpdate, make_update
 from herdrl.learn.validation import (  # noqa: F401 - benchmarks import validation_summary here
     Validations,
@@ -170,6 +172,7 @@ class Trainer:
         self._bar = None
         self.saved_episode: int | None = None  # episode count in the last last.pt written
         self.dead_head_warned = False  # the warning of diagnostics.dead_value_head, once
+        self.resume_note: dict | None = None  # what config.json's entry of this resume adds
 
     # ---------------------------------------------------------------- the loop
     def run(self) -> None:
@@ -185,7 +188,7 @@ class Trainer:
         cfg, env, buffer = self.cfg, self.env, self.buffer
         gc.freeze()  # the long-lived objects built so far need no more cyclic-GC passes
         self._clock = time.perf_counter()
-        self.folder.write_config(cfg, env.action_set, self.finished)
+        self.folder.write_config(cfg, env.action_set, self.finished, self.resume_note)
         if not self.val_rows and not self.validations.pending:
             self.validate()  # episode 0, like the authors
         if self.history is None:  # a fresh run (a resumed one restores all of this)
@@ -211,8 +214,9 @@ class Trainer:
                 self.window.append(record)
                 # learn: TD targets of the new transitions, then the minibatch steps
                 buffer.refresh_targets(self.target, self.discount, cfg.mask_terminal)
-                losses = [self.update() for _ in range(cfg.batches_per_episode)]
-                self.window_losses.append(float(np.mean(losses)))
+                if buffer.ready:  # not ready: a run resumed from a snapshot refills first
+                    losses = [self.update() for _ in range(cfg.batches_per_episode)]
+                    self.window_losses.append(float(np.mean(losses)))
                 if self.finished % cfg.target_update_episodes == 0:
                     self.target.load_state_dict(self.model.state_dict())
                     buffer.refresh_targets(self.target, self.discount, cfg.mask_terminal,
@@ -291,7 +295,8 @@ class Trainer:
     def _log_row(self) -> None:
         row = {"episode": self.finished, **authors_log_row(self.window),
                "epsilon": self.cfg.epsilon(self.finished - 1),
-               "loss": float(np.mean(self.window_losses)), "wall_time_s": self.wall_time()}
+               "loss": float(np.mean(self.window_losses)) if self.window_losses else np.nan,
+               "wall_time_s": self.wall_time()}
         self.log_rows.append({k: row[k] for k in LOG_COLUMNS})
         self.folder.write_train_log(self.log_rows)
         self.window, self.window_losses = [], []
@@ -327,6 +332,7 @@ class Trainer:
             window_losses=list(self.window_losses), log_rows=self.log_rows,
             val_rows=self.val_rows, pending_validations=self.validations.snapshots()))
         self.saved_episode = self.finished
+        (self.out / PORTABLE).unlink(missing_ok=True)  # a snapshot resumed from: superseded
 
     @classmethod
     def resume(cls, out_dir: Path, progress: bool = True, state: TrainingState | None = None,
@@ -355,6 +361,10 @@ class Trainer:
                 f"{trainer.cfg.method}: the code that started the run chose another learning "
                 f"step. Resume it with that code (its git commit is in config.json)") from None
         trainer.buffer.load_state_dict(state.buffer)
+        if dropped_replay(state) is not None:
+            trainer.resume_note = {"replay": f"dropped {dropped_replay(state)} transitions "
+                                             f"(resumed from {PORTABLE}); no update until "
+                                             f"{trainer.buffer.refill_until} were stored"}
         trainer.rng.bit_generator.state = state.numpy_rng
         torch.set_rng_state(state.torch_rng)
         trainer.env.load_state_dict(state.env)
@@ -430,17 +440,22 @@ def train_cli(args) -> int:
     out = Path(args.out) if args.out else default_run_dir(args.policy, str(args.scenario),
                                                           seed or 0)
     last = out / "last.pt"
-    if args.resume and last.exists():
+    portable = out / PORTABLE  # a snapshot without the replay buffer (learn/snapshot.py)
+    if args.resume and (last.exists() or portable.exists()):
         try:
-            state = load_training_state(last)
+            state = load_training_state(last if last.exists() else portable)
         except (ValueError, FileNotFoundError) as exc:
             raise ValueError(f"argument --resume: {exc}") from None
         _check_resume_options(args, out, state.config)
         overrides = {name: _given(args, name) for name in _PROCESS_OPTIONS
                      if _given(args, name) is not None}
         trainer = Trainer.resume(out, progress=not args.no_progress, state=state, **overrides)
+        dropped = dropped_replay(state)
         del state
-        print(f"resuming {out} at episode {trainer.finished}/{trainer.cfg.episodes}")
+        print(f"resuming {out} at episode {trainer.finished}/{trainer.cfg.episodes}"
+              + ("" if dropped is None else
+                 f" from {PORTABLE}: its {dropped} stored transitions were not kept, so no "
+                 f"minibatch update runs until {trainer.buffer.refill_until} are stored"))
     else:
         if args.resume:
             print(f"no checkpoint at {last}: training starts from scratch")
