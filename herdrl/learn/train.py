@@ -48,9 +48,10 @@ Outputs in the run folder: config.json, train_log.csv (every 100 episodes: the a
 data.txt columns plus SR/CR/TO, epsilon, loss, wall time), val_log.csv, best.pt, last.pt (the
 resume point: model, target, optimizer, replay buffer, RNG states, counters; written atomically
 every `checkpoint_every` episodes; snapshot.py packs it without the buffer into a committable
-portable.pt, which --resume also continues from, refilling the buffer first). Beside the loop: herdrl/learn/config.py (TrainConfig),
-replay.py (the buffer), validation.py (the validation process, results in episode order),
-run_folder.py (the files, and the declared state last.pt holds).
+portable.pt, which --resume also continues from, refilling the buffer first). Beside the
+loop: herdrl/learn/config.py (TrainConfig), replay.py (the buffer), validation.py (the
+validation process, results in episode order), run_folder.py (the files, and the declared
+state last.pt holds).
 """
 from __future__ import annotations
 
