@@ -35,7 +35,8 @@ def test_no_absolute_paths_in_committed_files():
     for path in _tracked():
         if path.suffix in TEXT:
             found = absolute_paths(path.read_text(encoding="utf-8", errors="replace"))
-        elif path.name == "last.pt":  # a training state (the legacy-resume fixture)
+        elif path.name in ("last.pt", "portable.pt"):  # training states (the legacy-resume
+            # fixture; the snapshots of unfinished runs in data/in_progress)
             from herdrl.learn.run_folder import load_training_state
 
             state = load_training_state(path)
