@@ -1,4 +1,5 @@
-"""Command line: `python -m herdrl {cases,import-authors,evaluate,train,campaign,record} ...`.
+"""Command line: `python -m herdrl {cases,import-authors,evaluate,train,pack-run,
+    merge-results,campaign,record} ...`.
 
 Bad input (scenario strings, numbers, case ranges, impossible placements, output paths that
 cannot be written, unreadable checkpoints, --resume options that contradict the saved run) ends
@@ -205,6 +206,21 @@ def build_parser() -> argparse.ArgumentParser:
     pk.add_argument("--to", default=None, metavar="DIR",
                     help="the snapshot's folder (default data/in_progress/<scenario>/<method>/"
                          "seed<k> for a run in data/runs)")
+
+    mr = sub.add_parser(
+        "merge-results", help="add another checkout's cached evaluations to this one's",
+        description="Copy the entries of another results cache (e.g. ../other/data/results/"
+                    "cache, where a campaign ran in another checkout) that this one lacks, "
+                    "and their index records; nothing is overwritten, and disagreeing "
+                    "entries or checkpoint records stop it before any change "
+                    "(herdrl/evaluation/cache_merge.py).")
+    mr.add_argument("source", help="the other cache folder (it holds index.json)")
+    mr.add_argument("--into", default=None, metavar="DIR",
+                    help="the cache to merge into (default: this checkout's, "
+                         "data/results/cache or HERDRL_CACHE_DIR)")
+    mr.add_argument("--keep-existing", action="store_true",
+                    help="on a conflict keep this cache's side and merge the rest")
+    mr.add_argument("--dry-run", action="store_true", help="say what it would do")
 
     camp = sub.add_parser(
         "campaign", help="train and evaluate every run of a plan file (submitit jobs)",
@@ -466,6 +482,12 @@ def cmd_pack_run(args) -> int:
     return pack_cli(args)
 
 
+def cmd_merge_results(args) -> int:
+    from herdrl.evaluation.cache_merge import merge_cli
+
+    return merge_cli(args)
+
+
 def cmd_record(args) -> int:
     from herdrl.repro.replays import record_cli
 
@@ -483,7 +505,8 @@ def main(argv=None) -> int:
         handler = {"cases": cmd_cases, "evaluate": cmd_evaluate,
                    "import-authors": cmd_import_authors, "train": cmd_train,
                    "record": cmd_record, "campaign": cmd_campaign,
-                   "pack-run": cmd_pack_run}[args.command]
+                   "pack-run": cmd_pack_run,
+                   "merge-results": cmd_merge_results}[args.command]
         return handler(args)
     except (ValueError, FileNotFoundError) as exc:
         sys.stderr.write(f"herdrl: error: {_one_line(exc)}\n")

@@ -1,5 +1,6 @@
-"""herdrl.evaluation.results_cache: keys, compute-then-cache, subsets, the index without checkpoint files,
-rebuilt positional models, and the committed cache's internal consistency."""
+"""herdrl.evaluation.results_cache: keys, compute-then-cache, subsets, the index without
+checkpoint files, rebuilt positional models, and the committed cache's internal consistency;
+merging another checkout's cache (herdrl.evaluation.cache_merge)."""
 from __future__ import annotations
 
 import json
@@ -9,6 +10,8 @@ import shutil
 import pytest
 import torch
 
+from herdrl.cli import main as cli_main
+from herdrl.evaluation import cache_merge as cm
 from herdrl.evaluation import results_cache as rc
 from herdrl.models import build_model
 from herdrl.policies.checkpoints import save_checkpoint
@@ -30,8 +33,8 @@ def dirs(tmp_path, monkeypatch):
     return cache, runs
 
 
-def _save_ours(runs, method="her-drl", scenario="5H2O", humans=5, other=2):
-    torch.manual_seed(3)
+def _save_ours(runs, method="her-drl", scenario="5H2O", humans=5, other=2, seed=3):
+    torch.manual_seed(seed)
     model = build_model(method, "multi", humans, other)
     path = runs / scenario / method / "seed0" / "best.pt"
     return save_checkpoint(path, model, {"profile": "paper", "source": "test"})
@@ -191,3 +194,63 @@ def test_not_computed_rows_and_adoption(dirs, tmp_path, monkeypatch):
     assert got.meta["adopted_from"].endswith(made.path.name)
     with pytest.raises(ValueError, match="exactly cases"):
         rc.adopt_result(made.path, path, cases=3)
+
+
+def _files(folder):
+    return {p.name: p.read_bytes() for p in sorted(folder.iterdir()) if p.is_file()}
+
+
+def test_merge_another_checkouts_cache(tmp_path, monkeypatch):
+    here, there, runs = tmp_path / "here", tmp_path / "there", tmp_path / "data" / "runs"
+    runs.mkdir(parents=True)
+    monkeypatch.setenv("HERDRL_RUNS_DIR", str(runs))
+    monkeypatch.setenv("HERDRL_AUTHORS_DIR", str(tmp_path / "authors"))
+    _save_ours(runs)
+    (path,) = rc.known_checkpoints("her-drl", "multi", "ours")
+    settings = EvalSettings.of("5H2O", cases=2)
+    monkeypatch.setenv("HERDRL_CACHE_DIR", str(there))
+    made = rc.lookup(path, settings)  # evaluated in the other checkout
+    shutil.copytree(there, tmp_path / "before_retraining")
+    monkeypatch.setenv("HERDRL_CACHE_DIR", str(here))
+    planned = cm.merge(there, dry_run=True)
+    assert planned.copied == [made.key.stem] and not (here / rc.INDEX_NAME).exists()
+    report = cm.merge(there)
+    assert report.copied == [made.key.stem] and report.same == [] and report.conflicts == []
+    assert report.checkpoints == [f"her-drl/multi/ours/seed0 -> {made.key.checkpoint}"]
+    got = rc.lookup(path, settings, compute=False)
+    assert got.origin == "cache" and got.records == made.records
+    index = (here / rc.INDEX_NAME).read_bytes()
+    again = cm.merge(there)  # idempotent
+    assert (again.copied, again.same) == ([], [made.key.stem])
+    assert (here / rc.INDEX_NAME).read_bytes() == index
+    # the other checkout's entry of the same key holds other rows: nothing changes
+    csv = there / f"{made.key.stem}.csv"
+    original = csv.read_bytes()
+    lines = original.decode().splitlines(keepends=True)
+    csv.write_text("".join(lines[:-1]) + lines[-1].replace(",", ",9", 1))
+    before = _files(here)
+    with pytest.raises(cm.MergeConflict, match="other per-case rows here"):
+        cm.merge(there)
+    kept = cm.merge(there, keep_existing=True)
+    assert len(kept.conflicts) == 1 and kept.copied == [] and _files(here) == before
+    csv.write_bytes(original)
+    # the run was retrained there: the checkpoint file here decides which record is right
+    _save_ours(runs, seed=4)
+    (retrained,) = rc.known_checkpoints("her-drl", "multi", "ours")
+    monkeypatch.setenv("HERDRL_CACHE_DIR", str(there))
+    new = rc.lookup(retrained, settings)
+    monkeypatch.setenv("HERDRL_CACHE_DIR", str(here))
+    assert new.key.checkpoint != made.key.checkpoint
+    report = cm.merge(there)
+    assert report.copied == [new.key.stem]
+    assert report.checkpoints == [f"her-drl/multi/ours/seed0 -> {new.key.checkpoint}"]
+    assert rc.read_index(here)["checkpoints"]["her-drl/multi/ours/seed0"]["sha256_16"] == \
+        new.key.checkpoint
+    # an index naming the old checkpoint, with no file here to decide: a conflict
+    (runs / "5H2O" / "her-drl" / "seed0" / "best.pt").unlink()
+    before = _files(here)
+    with pytest.raises(cm.MergeConflict, match="no file at data/runs/5H2O/her-drl/seed0"):
+        cm.merge(tmp_path / "before_retraining")
+    assert _files(here) == before
+    assert cli_main(["merge-results", str(tmp_path / "nowhere")]) == 2
+    assert cli_main(["merge-results", str(there), "--dry-run"]) == 0
