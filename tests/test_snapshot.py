@@ -18,6 +18,7 @@ from herdrl.learn.run_folder import load_training_state
 from herdrl.learn.snapshot import PORTABLE, pack, unpack
 from herdrl.learn.train import TrainConfig, Trainer
 from herdrl.policies import registry
+from tests.training_helpers import copy_run_at
 
 # 12 episodes, a checkpoint every 4; batch 20 x 4 minibatches: a snapshot's resume stores 80
 # transitions (2-4 episodes of 3H1O) before its first update
@@ -37,14 +38,7 @@ def midway(tmp_path_factory) -> Path:
     """A run folder as it was at episode 4 of 12 (last.pt, best.pt, logs, config.json)."""
     out, mid = tmp_path_factory.mktemp("straight"), tmp_path_factory.mktemp("mid") / "run"
     trainer = Trainer(TrainConfig(**TINY), out, progress=False)
-    save = trainer.save
-
-    def save_and_copy():
-        save()
-        if trainer.finished == 4:
-            shutil.copytree(out, mid)
-
-    trainer.save = save_and_copy
+    copy_run_at(trainer, out, mid, 4)
     trainer.run()
     return mid
 

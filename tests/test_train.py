@@ -33,6 +33,7 @@ from herdrl.sim.env import VecCrowdEnv
 from herdrl.sim.metrics import EpisodeRecorder
 from herdrl.sim.scenarios import case_seed
 from herdrl.util.provenance import machine
+from tests.training_helpers import copy_run_at
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -134,14 +135,7 @@ def test_a_frame_stacking_model_trains_and_resumes(tmp_path):
     straight, resumed = tmp_path / "straight", tmp_path / "resumed"
     trainer = Trainer(tiny(method="st2", episodes=4, num_envs=4, val_every=4, val_cases=2,
                            checkpoint_every=2, val_workers=0), straight, progress=False)
-    save = trainer.save
-
-    def save_and_keep():
-        save()
-        if trainer.finished == 2:
-            shutil.copytree(straight, resumed)
-
-    trainer.save = save_and_keep
+    copy_run_at(trainer, straight, resumed, 2)
     trainer.run()
     assert trainer.finished == 4 and trainer.buffer.states.shape[1] == 3
     assert [int(r["episode"]) for r in log_rows(straight)] == [4]
