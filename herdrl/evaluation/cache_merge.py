@@ -140,11 +140,8 @@ def _merge_locked(source: Path, into: Path, keep_existing: bool, dry_run: bool) 
         for suffix in (".csv", ".json"):
             src = path.with_suffix(suffix)
             atomic_write(into / src.name, lambda fh, src=src: fh.write(src.read_bytes()))
-        record = theirs["entries"].get(stem)
-        if record is None:
-            key = json.loads(path.read_text())["cache_key"]
-            record = {**key, "checkpoint": key["checkpoint"]}
-        ours["entries"][stem] = record
+        record = theirs["entries"].get(stem)  # else the key itself, as _register writes it
+        ours["entries"][stem] = record or dict(json.loads(path.read_text())["cache_key"])
     ours["checkpoints"].update(records)
     if entries or records:
         ours["hash_scheme"] = rc.HASH_SCHEME
