@@ -196,7 +196,7 @@ def build_parser() -> argparse.ArgumentParser:
     pk = sub.add_parser(
         "pack-run", help="a committable snapshot of an unfinished run (last.pt without its "
                          "replay buffer)",
-        description="Write RUN's last.pt without its replay buffer (portable.pt: 7.2 MiB for "
+        description="Write RUN's last.pt without its replay buffer (portable.pt: 7.2-9.0 MiB for "
                     "ST2 instead of ~165-240 MB) beside copies of its best.pt, config.json and "
                     "logs, to data/in_progress/<the run's path under data/runs> or --to. "
                     "`make campaign` copies it back into an empty run folder, and train "

@@ -3,7 +3,8 @@
 last.pt holds the replay buffer, 100,000 transitions once full: ~165 MB for ST2 on 5H and
 ~240 MB on 5H2O (three stacked frames per state), too much to commit or move between
 machines. A snapshot keeps everything else of the training state (weights, target network,
-Adam, RNG states, the running episodes, logs, pending validations): 7.2 MiB for ST2.
+Adam, RNG states, the running episodes, logs, pending validations): 7.2 MiB for ST2, 9.0 MiB
+while a validation is pending (it holds a copy of the weights to validate).
 
     python -m herdrl pack-run data/runs/5H2O/st2/seed0
 
